@@ -1,0 +1,1 @@
+# DataConfig defaults (egg_agent/data/config.py).

@@ -1,0 +1,1 @@
+# EnvConfig defaults (envs/config.py): the paper's task in simulation.

@@ -1,0 +1,1 @@
+# ModelConfig defaults (egg_agent/modules/config.py): the paper's CAE + attention MTRNN.

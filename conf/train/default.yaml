@@ -1,0 +1,1 @@
+# TrainConfig defaults (egg_agent/config.py): the paper's epochs.

@@ -1,0 +1,142 @@
+"""``python -m egg_agent COMMAND [hydra overrides]``: the command line (DESIGN.md, "Command line").
+
+The subcommand is popped from ``sys.argv``; the rest goes to Hydra over the top-level ``conf/``. The
+config is composed once up front (each value of a sweep too) so that a wrong type, an unknown key or an
+out-of-range value fails before any work with one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import importlib
+import itertools
+import os
+import sys
+from datetime import datetime
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+#: command -> (module with ``run(cfg, run_dir) -> summary dict``, one-line description)
+COMMANDS = {
+    "collect": ("egg_agent.commands.collect", "run the scripted expert in the sim and write a demo dataset"),
+    "train": ("egg_agent.commands.train", "train the CAEs, then the MTRNN policy, on sim demos or real logs"),
+    "evaluate": ("egg_agent.commands.evaluate", "closed-loop rollouts of a trained policy; success table"),
+    "report": ("egg_agent.commands.report", "aggregate runs (multi-seed, ablations) into tables and figures"),
+    "bench": ("egg_agent.commands.bench", "performance benchmarks; writes bench.json and a markdown table"),
+}
+
+
+def conf_dir() -> Path:
+    """The top-level ``conf/`` (repo checkout or editable install); ``EGG_AGENT_CONF`` overrides."""
+    env = os.environ.get("EGG_AGENT_CONF")
+    return Path(env) if env else Path(__file__).resolve().parents[1] / "conf"
+
+
+def available_commands() -> dict:
+    """Only the commands whose module is present are listed and accepted."""
+    out = {}
+    for name, (mod, doc) in COMMANDS.items():
+        if importlib.util.find_spec(mod) is not None:
+            out[name] = (mod, doc)
+    return out
+
+
+def usage(cmds) -> str:
+    lines = ["usage: python -m egg_agent COMMAND [hydra overrides]", "", "commands:"]
+    lines += [f"  {name:<10} {doc}" for name, (_, doc) in cmds.items()]
+    lines += [
+        "",
+        "examples:",
+        "  python -m egg_agent train +experiment=smoke",
+        "  python -m egg_agent train -m +experiment=paper,no_attention seed=0,1,2",
+        "  python -m egg_agent COMMAND --help      (Hydra's help: config groups and values)",
+    ]
+    return "\n".join(lines)
+
+
+def fail(msg: str) -> None:
+    print(f"error: {msg}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def _first_line(err: BaseException) -> str:
+    msg = str(err).strip().splitlines()
+    text = msg[0] if msg else type(err).__name__
+    # OmegaConf's validation errors put the key on a later line ("full_key: ...").
+    for line in msg[1:]:
+        if line.strip().startswith("full_key:"):
+            text = f"{line.strip()[len('full_key:'):].strip()}: {text}"
+            break
+    return text
+
+
+def prevalidate(command: str, overrides: list[str]) -> None:
+    """Compose the config for every point of the sweep and validate it (exit 2 on the first error)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from egg_agent.config import register, validate
+    from egg_agent.errors import EggError
+
+    register()
+    plain = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]
+    try:
+        parsed = OverridesParser.create().parse_overrides(plain)
+    except Exception as err:  # noqa: BLE001 - any parse error is the user's override
+        fail(f"bad override: {_first_line(err)}")
+    choices = []
+    for o in parsed:
+        if o.is_sweep_override():
+            prefix = o.input_line.split("=", 1)[0]
+            choices.append([f"{prefix}={v}" for v in o.sweep_string_iterator()])
+        else:
+            choices.append([o.input_line])
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        for combo in itertools.islice(itertools.product(*choices), 64):
+            try:
+                cfg = compose(config_name="config", overrides=[f"command={command}", *combo])
+                validate(cfg)
+            except EggError as err:
+                fail(str(err))
+            except Exception as err:  # noqa: BLE001 - composition errors: wrong type, unknown key, ...
+                fail(_first_line(err))
+    GlobalHydra.instance().clear()
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    cmds = available_commands()
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage(cmds))
+        return
+    command, rest = argv[0], argv[1:]
+    if command not in cmds:
+        fail(f"unknown command {command!r}; expected one of {', '.join(cmds)}")
+    multirun = any(a in ("-m", "--multirun") for a in rest)
+    info_only = any(a.startswith("--") and a not in ("--multirun",) for a in rest) or "-c" in rest
+    overrides = [a for a in rest if not a.startswith("-")]
+    if not info_only:
+        prevalidate(command, overrides)
+    stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S_%f")
+    extra = [f"command={command}"]
+    if not any(a.startswith("hydra.run.dir=") for a in rest):
+        extra.append(f"hydra.run.dir=outputs/{command}/{stamp}")
+    sweep_dir = None
+    if multirun and not any(a.startswith("hydra.sweep.dir=") for a in rest):
+        sweep_dir = f"outputs/multirun/{command}/{stamp}"
+        extra.append(f"hydra.sweep.dir={sweep_dir}")
+    for a in rest:
+        if a.startswith("hydra.sweep.dir="):
+            sweep_dir = a.split("=", 1)[1]
+    from egg_agent.app import hydra_entry
+
+    sys.argv = [f"egg_agent {command}", *extra, *rest]
+    hydra_entry()
+    if multirun and not info_only and sweep_dir is not None:
+        print(f"run dir: {Path(sweep_dir).resolve()}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,234 @@
+"""Model benchmarks (issue 5, "Performance"): policy step latency, MTRNN training epoch time (ours vs
+the plain per-step implementation, same run, same data), and the peak memory of a process that loads a
+checkpoint and runs policy steps. Every function returns a plain dict; small sizes keep tests fast.
+
+    python -m egg_agent.bench_model            # full sizes, prints JSON
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+
+from egg_agent.modules.config import CAEConfig, ModelConfig, MTRNNConfig
+from egg_agent.modules.io import io_layout
+from egg_agent.modules.loss import mtrnn_loss
+from egg_agent.modules.mtrnn import MTRNNCell
+from egg_agent.normalize import DEFAULT_RANGES, SENSOR_KEYS, Normalizer
+
+
+@contextmanager
+def num_threads(n: int | None):
+    """Temporarily set torch's intra-op thread count (None: leave it)."""
+    old = torch.get_num_threads()
+    if n is not None:
+        torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+def machine_info() -> dict:
+    cpu = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
+            "python": platform.python_version()}
+
+
+def _quantiles(ts_s: list[float]) -> dict:
+    ms = sorted(t * 1e3 for t in ts_s)
+    return {"median": statistics.median(ms), "p90": ms[min(len(ms) - 1, int(0.9 * len(ms)))], "min": ms[0],
+            "mean": statistics.fmean(ms)}
+
+
+def dummy_normalizer() -> Normalizer:
+    """Unit statistics (the benchmarks do not depend on their values)."""
+    widths = {"motor": 7, "torque": 7, "tactile": 4}
+    return Normalizer({m: (-torch.ones(w), torch.ones(w)) for m, w in widths.items()}, DEFAULT_RANGES)
+
+
+def dummy_step_td(cfg: ModelConfig, seed: int = 0):
+    """One observation in the data schema (random images at the configured size)."""
+    from tensordict import TensorDict
+
+    g = torch.Generator().manual_seed(seed)
+    s = int(cfg.cae.image_size)
+    obs = {"joint_angle": torch.rand(7, generator=g) - 0.5, "joint_torque": torch.randn(7, generator=g),
+           "tactile": torch.rand(4, generator=g)}
+    views = [m.split("_", 1)[1] for m in cfg.modalities if m.startswith("image_")]
+    if views:
+        obs["image"] = {v: torch.randint(0, 256, (3, s, s), generator=g, dtype=torch.uint8) for v in views}
+    assert set(SENSOR_KEYS) == {"motor", "torque", "tactile"}
+    return TensorDict({"observation": obs, "is_init": torch.ones(1, dtype=torch.bool)}, [])
+
+
+def run_policy_steps(policy, td, steps: int) -> list[float]:
+    """Run ``steps`` policy steps on batch-1 observations carrying the recurrent state; per-step seconds."""
+    times = []
+    state = None
+    for i in range(steps):
+        step_td = td.clone(recurse=False)
+        step_td["is_init"] = torch.tensor([i == 0])
+        if state is not None:
+            step_td["mtrnn", "state"] = state
+        t0 = time.perf_counter()
+        out = policy(step_td)
+        times.append(time.perf_counter() - t0)
+        state = out["next", "mtrnn", "state"]
+    return times
+
+
+def policy_step_ms(cfg: ModelConfig | None = None, steps: int = 200, warmup: int = 20, threads: int | None = None) -> dict:
+    """Latency of one policy step (both CAE encoders + attention + MTRNN, batch 1, CPU, inference mode).
+
+    Also reports the weights the step reads (the floor at batch 1: every FC weight is streamed once).
+    """
+    from egg_agent.modules.policy import build_model, make_policy
+
+    cfg = ModelConfig() if cfg is None else cfg
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    policy = make_policy(cfg, dummy_normalizer(), model, image_input="image")
+    td = dummy_step_td(cfg)
+    enc_bytes = sum(p.numel() * p.element_size() for c in model.caes.values() for p in c.encoder.parameters())
+    rnn_bytes = sum(p.numel() * p.element_size() for p in model.mtrnn.parameters())
+    with num_threads(threads), torch.inference_mode():
+        run_policy_steps(policy, td, warmup)
+        ts = run_policy_steps(policy, td, steps)
+        out = _quantiles(ts)
+        out.update(steps=steps, threads=torch.get_num_threads(), image_size=int(cfg.cae.image_size),
+                   weights_read_mb=(enc_bytes + rnn_bytes) / 1e6)
+    return out
+
+
+def _epoch(cell, t_seq, impl) -> tuple[float, float, dict]:
+    cell.zero_grad(set_to_none=True)
+    t0 = time.perf_counter()
+    loss, _ = mtrnn_loss(cell, t_seq, None, impl)
+    loss.backward()
+    dt = time.perf_counter() - t0
+    return dt, float(loss), {n: p.grad.detach().clone() for n, p in cell.named_parameters()}
+
+
+def mtrnn_epoch_s(episodes: int = 32, steps: int = 500, cfg: ModelConfig | None = None, repeats: int = 3,
+                  plain_threads: int | None = None, ours_threads: int = 1, plain_1thread: bool = True) -> dict:
+    """One MTRNN training epoch (forward + BPTT over ``episodes`` x ``steps``, the paper's sizes by
+    default: 68-dim IO, Cf 30, Cs 7), ours ("fast") vs the plain per-step nn.Linear implementation, on the
+    same weights and data in the same process. ``plain`` runs at ``plain_threads`` (None: the current torch
+    setting), ``plain_1thread`` at one thread; ours at ``ours_threads``. Times are the best of ``repeats``.
+    ``speedup`` is relative to the faster plain variant.
+    """
+    cfg = ModelConfig() if cfg is None else cfg
+    torch.manual_seed(0)
+    layout = io_layout(cfg)
+    cell = MTRNNCell(layout, cfg.mtrnn, cfg.feedback, attention=cfg.attention)
+    t_seq = torch.rand(episodes, steps, layout[-1][2]) * 1.8 - 0.9
+    res: dict = {"episodes": episodes, "steps": steps, "io_dim": layout[-1][2]}
+    with num_threads(ours_threads):
+        runs = [_epoch(cell, t_seq, "fast") for _ in range(repeats)]
+        res["ours"] = min(r[0] for r in runs)
+        res["ours_threads"] = torch.get_num_threads()
+        loss_f, grads_f = runs[0][1], runs[0][2]
+    with num_threads(plain_threads):
+        runs = [_epoch(cell, t_seq, "plain") for _ in range(max(1, repeats - 1))]
+        res["plain"] = min(r[0] for r in runs)
+        res["plain_threads"] = torch.get_num_threads()
+        loss_p, grads_p = runs[0][1], runs[0][2]
+    if plain_1thread:
+        with num_threads(1):
+            res["plain_1thread"] = min(_epoch(cell, t_seq, "plain")[0] for _ in range(max(1, repeats - 1)))
+    res["speedup"] = min(res["plain"], res.get("plain_1thread", res["plain"])) / res["ours"]
+    res["loss_diff"] = abs(loss_f - loss_p)
+    res["grad_max_abs_diff"] = max(float((grads_f[n] - grads_p[n]).abs().max()) for n in grads_p)
+    from egg_agent.modules import mtrnn_fast
+
+    res["kernel"] = mtrnn_fast.backend_name()
+    return res
+
+
+def write_dummy_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0) -> Path:
+    """A checkpoint in the project's format with random weights (``torch.load(weights_only=True)``-safe)."""
+    from egg_agent.atomic import torch_save
+    from egg_agent.modules.policy import build_model
+
+    cfg = ModelConfig() if cfg is None else cfg
+    torch.manual_seed(seed)
+    model = build_model(cfg)
+    ckpt = {"format": 1, "model": model.state_dict(), "normalizer": dummy_normalizer().state_dict(),
+            "config": json.dumps({"model": asdict(cfg)})}
+    torch_save(ckpt, path)
+    return Path(path)
+
+
+def _rss_child(ckpt_path: str, steps: int, threads: int | None) -> dict:
+    import resource
+
+    if threads:
+        torch.set_num_threads(threads)
+    from egg_agent.modules.policy import load_policy_checkpoint
+
+    policy, _, cfg, _ = load_policy_checkpoint(ckpt_path, image_input="image")
+    td = dummy_step_td(cfg)
+    with torch.inference_mode():
+        ts = run_policy_steps(policy, td, steps)
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    return {"peak_rss_mb": peak_kb / 1024.0, "steps": steps, "step_ms_median": statistics.median(ts) * 1e3,
+            "torchrl_imported": "torchrl" in sys.modules}
+
+
+def policy_peak_rss_mb(checkpoint: str | os.PathLike | None = None, steps: int = 1000, cfg: ModelConfig | None = None,
+                       threads: int | None = 1, timeout: float = 600.0) -> dict:
+    """Peak resident memory (MiB) of a fresh process that loads ``checkpoint`` (a dummy one with the
+    paper's sizes when None) and runs ``steps`` policy steps at batch 1."""
+    with tempfile.TemporaryDirectory(prefix="egg_bench_") as tmp:
+        if checkpoint is None:
+            checkpoint = write_dummy_checkpoint(Path(tmp) / "ckpt.pt", cfg)
+        cmd = [sys.executable, "-m", "egg_agent.bench_model", "--rss-child", str(checkpoint), str(steps), str(threads or 0)]
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+        if proc.returncode != 0:
+            raise RuntimeError(f"policy_peak_rss_mb child failed: {proc.stderr.strip().splitlines()[-1:]}")
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_all(quick: bool = False) -> dict:
+    """All model benchmarks at full size (``quick``: tiny sizes, for smoke tests)."""
+    if quick:
+        small = ModelConfig(cae=CAEConfig(image_size=32, fc_hidden=64), mtrnn=MTRNNConfig(cf_size=8, cs_size=3))
+        return {"policy_step_ms": policy_step_ms(small, steps=10, warmup=2),
+                "mtrnn_epoch_s": mtrnn_epoch_s(episodes=4, steps=20, cfg=small, repeats=1),
+                "policy_peak_rss_mb": policy_peak_rss_mb(steps=10, cfg=small), "machine": machine_info()}
+    return {"policy_step_ms": policy_step_ms(), "mtrnn_epoch_s": mtrnn_epoch_s(), "policy_peak_rss_mb": policy_peak_rss_mb(),
+            "machine": machine_info()}
+
+
+def main(argv=None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "--rss-child":
+        print(json.dumps(_rss_child(argv[1], int(argv[2]), int(argv[3]) or None)))
+        return
+    print(json.dumps(run_all(quick="--quick" in argv), indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""One module per CLI command: each exposes ``run(cfg, run_dir) -> summary dict``."""

@@ -1,0 +1,366 @@
+"""``python -m egg_agent train``: CAEs, then features, then the MTRNN policy (stages from ``train.stages``).
+
+Reads top to bottom like one of TorchRL's sota-implementations:
+
+1. open the training data (``data.paths``: sim demo datasets and/or real robot logs, one format);
+2. fit the paper's min-max normalisation on it (or take it from the checkpoint being resumed);
+3. ``cae``: train one CAE per image view on MSE reconstruction (Eq. 1) with Adam; PNG grid;
+4. ``features``: encode every frame once with the trained encoders (stored in the run's data cache);
+5. ``mtrnn``: BPTT over whole episodes (padding masked) or slices, Eq. 11, Adam;
+6. with ``data.eval_dirs``: the next-step prediction error (feedback rates as configured) on held-out logs.
+
+Checkpoints (``<run dir>/checkpoints/last.pt`` every ``train.checkpoint_every`` epochs, ``final.pt`` at
+the end) hold the model, the optimiser, RNG states, the normaliser and the resolved config;
+``train.resume=<run dir>`` continues from the last one and reaches the same losses as a run that was
+never stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+from egg_agent import checkpoint as ckpt_io
+from egg_agent.config import to_container
+from egg_agent.data import EggDataset, dataset_from_config
+from egg_agent.errors import ConfigError, DataError
+from egg_agent.logging_utils import make_logger, note, progress
+from egg_agent.modules.cae import to_unit_float
+from egg_agent.modules.config import IMAGE_VIEWS, model_config_from_dict
+from egg_agent.modules.io import IO_KEY, io_layout, masked_modality_mse
+from egg_agent.modules.loss import mtrnn_loss, mtrnn_predict
+from egg_agent.modules.policy import EggModel, build_model, make_io_module
+from egg_agent.normalize import Normalizer
+
+SENSOR_MODALITIES = ("torque", "tactile", "motor")
+
+
+# --------------------------------------------------------------------------------------------------
+# factories
+
+
+def seed_everything(seed: int) -> torch.Generator:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+    return torch.Generator().manual_seed(seed)
+
+
+def make_model_config(cfg: DictConfig, ds: EggDataset):
+    """The model config with the modalities the data provides (a configured modality the data lacks is
+    dropped with a note; the IO layout follows)."""
+    model_cfg = model_config_from_dict(cfg.model)
+    present = ds.modalities
+    dropped = [m for m in model_cfg.modalities if m not in present]
+    if dropped:
+        note(f"note: the training data has no {', '.join(dropped)}: the model is built without them")
+    model_cfg.modalities = [m for m in model_cfg.modalities if m in present]
+    if "motor" not in model_cfg.modalities:
+        raise DataError(f"{ds.root}: the data has no joint angles (motor), which the policy predicts")
+    info = ds.modality_info
+    for m in model_cfg.modalities:
+        if m in IMAGE_VIEWS and not info[m].get("images") and info[m].get("dim") is not None:
+            want = model_cfg.cae.mid_whole if m == "image_whole" else model_cfg.cae.mid_trimmed
+            if info[m]["dim"] != want:
+                raise DataError(f"{ds.root}: precomputed {IMAGE_VIEWS[m]} features have {info[m]['dim']} dims, "
+                                f"model.cae.mid_{IMAGE_VIEWS[m]} is {want}")
+    return model_cfg
+
+
+def open_data(cfg: DictConfig, which: str, run_dir: Path) -> EggDataset:
+    """Build/open a dataset from ``data.paths`` (``which="train"``) or ``data.eval_dirs`` ("eval"); derived
+    data (CAE features, normaliser) of this run goes to the run dir, so parallel runs never share it."""
+    built = dataset_from_config(cfg.data, which)
+    ds = EggDataset(built.root, cache_dir=run_dir / "data_cache" / which)
+    for n in ds.notes:
+        note(f"note: {n}")
+    return ds
+
+
+# --------------------------------------------------------------------------------------------------
+# the training state, checkpointed
+
+
+class Trainer:
+    def __init__(self, cfg: DictConfig, run_dir: Path, ds: EggDataset, model: EggModel, model_cfg,
+                 norm: Normalizer, generator: torch.Generator, resume: dict | None):
+        self.cfg, self.run_dir, self.ds, self.model, self.model_cfg = cfg, run_dir, ds, model, model_cfg
+        self.norm, self.gen = norm, generator
+        self.logger = make_logger(cfg.train.logger, run_dir, cfg.name)
+        self.done: list[str] = list(resume["done_stages"]) if resume else []
+        self.history: dict = json.loads(resume["history"]) if resume else {}
+        self.epochs: dict = json.loads(resume["epochs"]) if resume else {}
+        self.resume = resume
+        full = to_container(cfg)
+        full["model"] = _model_dict(model_cfg)  # the model as built (modalities the data provides)
+        self.config_json = json.dumps(full)
+
+    def _resume_point(self, stage: str):
+        """(first epoch, optimiser state) for ``stage`` when resuming into it, else (0, None)."""
+        r = self.resume
+        if r is None or r["stage"] != stage or stage in self.done:
+            return 0, None
+        ckpt_io.set_rng_state(r["rng"], self.gen)
+        return int(r["epoch"]), r["optim"]
+
+    def save(self, stage: str, epoch: int, optim_state: dict, final: bool = False) -> Path:
+        path = self.run_dir / "checkpoints" / ("final.pt" if final else "last.pt")
+        return ckpt_io.save(
+            path, stage=stage, epoch=int(epoch), done_stages=list(self.done), model=self.model.state_dict(),
+            optim=optim_state, rng=ckpt_io.rng_state(self.gen), normalizer=self.norm.state_dict(),
+            config=self.config_json, history=json.dumps(self.history), epochs=json.dumps(self.epochs),
+        )
+
+    def log(self, stage: str, epoch: int, metrics: dict) -> None:
+        h = self.history.setdefault(stage, {})
+        for k, v in metrics.items():
+            h.setdefault(k, []).append(float(v))
+            self.logger.log_scalar(f"{stage}/{k}", float(v), step=epoch)
+
+    # -- stage: cae -------------------------------------------------------------------------------
+    def image_views(self) -> list[str]:
+        """Views the model uses whose images are in the data (a view with only precomputed features has
+        no CAE to train)."""
+        info = self.ds.modality_info
+        return [IMAGE_VIEWS[m] for m in self.model_cfg.modalities if m in IMAGE_VIEWS and info[m].get("images")]
+
+    def frames(self, view: str) -> torch.Tensor:
+        key = ("observation", "image", view)
+        return torch.cat([self.ds.load_episode(i, with_features=False).get(key).contiguous()
+                          for i in range(len(self.ds))])
+
+    def stage_cae(self) -> None:
+        t = self.cfg.train
+        views = self.image_views()
+        if not views:
+            note("note: stage cae skipped: the data has no images (the model uses precomputed features)")
+            return
+        frames = {v: self.frames(v) for v in views}
+        opts = {v: torch.optim.Adam(self.model.caes[v].parameters(), lr=t.cae_lr) for v in views}
+        start, optim_state = self._resume_point("cae")
+        if optim_state:
+            for v in views:
+                opts[v].load_state_dict(optim_state[v])
+        bar = progress(t.cae_epochs - start, "cae", t.progress)
+        for epoch in range(start, t.cae_epochs):
+            metrics = {}
+            for v in views:
+                cae, X = self.model.caes[v].train(), frames[v]
+                perm = torch.randperm(X.shape[0], generator=self.gen)
+                total = 0.0
+                for i in range(0, X.shape[0], t.cae_batch_size):
+                    x = to_unit_float(X[perm[i:i + t.cae_batch_size]])
+                    recon, _ = cae(x)
+                    loss = torch.nn.functional.mse_loss(recon, x)  # Eq. 1 (mean instead of sum)
+                    opts[v].zero_grad(set_to_none=True)
+                    loss.backward()
+                    opts[v].step()
+                    total += float(loss) * x.shape[0]
+                metrics[v] = total / X.shape[0]
+            self.epochs["cae"] = epoch + 1
+            if (epoch + 1) % t.log_every == 0 or epoch + 1 == t.cae_epochs:
+                self.log("cae", epoch + 1, metrics)
+            bar.update(1)
+            bar.set_postfix({k: f"{x:.4f}" for k, x in metrics.items()})
+            if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < t.cae_epochs:
+                self.save("cae", epoch + 1, {v: o.state_dict() for v, o in opts.items()})
+        bar.close()
+        for v in views:
+            write_reconstruction_grid(self.model.caes[v], frames[v], t.grid_images, self.run_dir / f"cae_{v}.png")
+        self.done.append("cae")
+        self.save("features", 0, {})
+
+    # -- stage: features --------------------------------------------------------------------------
+    @torch.no_grad()
+    def stage_features(self) -> None:
+        for v in self.image_views():
+            cae = self.model.caes[v].eval()
+            feats = []
+            for i in range(len(self.ds)):
+                x = self.ds.load_episode(i, with_features=False).get(("observation", "image", v))
+                feats.append(torch.cat([cae.encode(to_unit_float(x[j:j + 256])) for j in range(0, x.shape[0], 256)]))
+            self.ds.add_features(v, feats)
+        if "features" not in self.done:
+            self.done.append("features")
+            self.save("mtrnn", 0, {})
+
+    # -- stage: mtrnn -----------------------------------------------------------------------------
+    def io_sequences(self, ds: EggDataset) -> tuple[torch.Tensor, torch.Tensor]:
+        """T [B, Tmax, D] (normalised, Eq. 5) and the valid-step mask [B, Tmax] of whole episodes."""
+        views = [IMAGE_VIEWS[m] for m in self.model_cfg.modalities if m in IMAGE_VIEWS]
+        keys = [("observation", "joint_angle")]
+        keys += [k for m, k in (("torque", ("observation", "joint_torque")), ("tactile", ("observation", "tactile")))
+                 if m in self.model_cfg.modalities]
+        keys += [("observation", "feature", v) for v in views]
+        td, mask = ds.padded_episodes(keys=keys)
+        io = make_io_module(self.model_cfg, self.norm, self.model, image_input="feature")
+        with torch.no_grad():
+            T = io(td.clone()).get(IO_KEY).contiguous()
+        return T, mask
+
+    def stage_mtrnn(self) -> None:
+        t, d = self.cfg.train, self.cfg.data
+        if self.image_views() and "features" not in self.done:
+            raise ConfigError("train.stages: the mtrnn stage needs image features: add 'features' (and 'cae')")
+        T, mask = self.io_sequences(self.ds)
+        opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
+        start, optim_state = self._resume_point("mtrnn")
+        if optim_state:
+            opt.load_state_dict(optim_state["mtrnn"])
+        impl = "fast" if t.fused else "plain"
+        batch = min(int(d.batch_episodes), T.shape[0]) if d.slice_len == 0 else int(d.batch_episodes)
+        bar = progress(t.mtrnn_epochs - start, "mtrnn", t.progress)
+        self.model.mtrnn.train()
+        for epoch in range(start, t.mtrnn_epochs):
+            sums, n = {}, 0
+            for xb, mb in self.batches(T, mask, batch):
+                loss, per = mtrnn_loss(self.model.mtrnn, xb, mb, impl=impl)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                if t.grad_clip > 0:
+                    torch.nn.utils.clip_grad_norm_(self.model.mtrnn.parameters(), t.grad_clip)
+                opt.step()
+                w = int(mb.sum())
+                for k, v in per.items():
+                    sums[k] = sums.get(k, 0.0) + float(v) * w
+                n += w
+            metrics = {k: v / max(n, 1) for k, v in sums.items()}
+            if not np.isfinite(metrics["total"]):
+                raise DataError(f"mtrnn: the loss became non-finite at epoch {epoch + 1} (lower train.lr?)")
+            self.epochs["mtrnn"] = epoch + 1
+            if (epoch + 1) % t.log_every == 0 or epoch + 1 == t.mtrnn_epochs:
+                self.log("mtrnn", epoch + 1, metrics)
+            bar.update(1)
+            bar.set_postfix(loss=f"{metrics['total']:.5f}")
+            if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < t.mtrnn_epochs:
+                self.save("mtrnn", epoch + 1, {"mtrnn": opt.state_dict()})
+        bar.close()
+        self.done.append("mtrnn")
+
+    def batches(self, T: torch.Tensor, mask: torch.Tensor, batch: int):
+        """Minibatches of one epoch: whole episodes (``data.slice_len == 0``), or random slices of
+        ``data.slice_len`` steps (as many as cover the data once); the order comes from the run's generator."""
+        L = int(self.cfg.data.slice_len)
+        B = T.shape[0]
+        if L == 0:
+            perm = torch.randperm(B, generator=self.gen) if batch < B else torch.arange(B)
+            for i in range(0, B, batch):
+                idx = perm[i:i + batch]
+                yield T[idx], mask[idx]
+            return
+        lengths = mask.sum(1)
+        n_slices = max(1, int(lengths.sum()) // L)
+        ep = torch.multinomial(lengths.float(), n_slices, replacement=True, generator=self.gen)
+        starts = (torch.rand(n_slices, generator=self.gen) * (lengths[ep] - 1).clamp_min(1)).long()
+        for i in range(0, n_slices, batch):
+            e, s = ep[i:i + batch], starts[i:i + batch]
+            idx = (s[:, None] + torch.arange(L)[None]).clamp_max(T.shape[1] - 1)
+            xb = T[e[:, None], idx]
+            mb = mask[e[:, None], idx] & (s[:, None] + torch.arange(L)[None] < T.shape[1])
+            yield xb, mb
+
+    # -- held-out next-step error -----------------------------------------------------------------
+    @torch.no_grad()
+    def eval_mse(self, run_dir: Path) -> dict:
+        ds = open_data(self.cfg, "eval", run_dir)
+        info = ds.modality_info
+        missing = [m for m in self.model_cfg.modalities if m not in info]
+        if missing:
+            raise DataError(f"data.eval_dirs: the held-out data lack {missing}, which the model uses")
+        self.stage_features_for(ds)
+        T, mask = self.io_sequences(ds)
+        self.model.mtrnn.eval()
+        y = mtrnn_predict(self.model.mtrnn, T, impl="fast" if self.cfg.train.fused else "plain")
+        valid = mask[:, 1:] & mask[:, :-1]
+        per = masked_modality_mse(y[:, :-1], T[:, 1:], valid, io_layout(self.model_cfg))
+        return {k: (float(per[k]) if k in per else None) for k in ("total", "motor", "torque", "tactile", "image")}
+
+    def stage_features_for(self, ds: EggDataset) -> None:
+        views = [v for v in self.image_views() if ds.modality_info[f"image_{v}"].get("images")]
+        with torch.no_grad():
+            for v in views:
+                cae = self.model.caes[v].eval()
+                feats = [cae.encode(to_unit_float(ds.load_episode(i, with_features=False).get(("observation", "image", v))))
+                         for i in range(len(ds))]
+                ds.add_features(v, feats)
+
+
+def _model_dict(model_cfg) -> dict:
+    from dataclasses import asdict
+
+    return asdict(model_cfg)
+
+
+def write_reconstruction_grid(cae, frames: torch.Tensor, n: int, path: Path) -> None:
+    """A PNG: ``n`` input frames (top row) above their CAE reconstructions (bottom row)."""
+    import cv2
+
+    from egg_agent.atomic import atomic_path
+
+    idx = torch.linspace(0, frames.shape[0] - 1, min(n, frames.shape[0])).long()
+    with torch.no_grad():
+        x = to_unit_float(frames[idx])
+        recon, _ = cae.eval()(x)
+    top = torch.cat(list(x), -1)
+    bottom = torch.cat(list(recon.clamp(0, 1)), -1)
+    img = (torch.cat([top, bottom], -2).permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    with atomic_path(path, suffix=".png") as tmp:
+        if not cv2.imwrite(str(tmp), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+            raise OSError(f"{path}: could not write the PNG")
+
+
+# --------------------------------------------------------------------------------------------------
+
+
+def run(cfg: DictConfig, run_dir: Path) -> dict:
+    t = cfg.train
+    torch.set_num_threads(int(t.threads))
+    resume = ckpt_io.load(t.resume) if t.resume else None
+    gen = seed_everything(int(cfg.seed))
+    t0 = time.time()
+
+    ds = open_data(cfg, "train", run_dir)
+    model_cfg = make_model_config(cfg, ds)
+    norm = Normalizer.from_state_dict(resume["normalizer"]) if resume else ds.fit_normalizer(cfg.data.norm)
+    model = build_model(model_cfg)
+    if resume:
+        try:
+            model.load_state_dict(resume["model"])
+        except RuntimeError as err:
+            raise ConfigError(f"train.resume: the checkpoint {resume['path']} does not match this model "
+                              f"({str(err).splitlines()[0]})") from None
+        note(f"resuming from {resume['path']} (stage {resume['stage']}, epoch {resume['epoch']})")
+
+    trainer = Trainer(cfg, run_dir, ds, model, model_cfg, norm, gen, resume)
+    stages = [s for s in ("cae", "features", "mtrnn") if s in t.stages]
+    for stage in stages:
+        if stage in trainer.done and not (stage == "features" and trainer.image_views()):
+            continue
+        getattr(trainer, f"stage_{stage}")()
+    final = trainer.save("done", 0, {}, final=True)
+    trainer.save("done", 0, {})
+
+    summary = {
+        "name": cfg.name,
+        "seed": int(cfg.seed),
+        "stages": stages,
+        "epochs": {s: int(trainer.epochs.get(s, 0)) for s in ("cae", "mtrnn") if s in stages},
+        "final_loss": {s: {k: v[-1] for k, v in h.items()} for s, h in trainer.history.items()},
+        "checkpoint": str(final),
+        "modalities": model_cfg.modalities,
+        "io_dim": io_layout(model_cfg)[-1][2],
+        "episodes": len(ds),
+        "steps": ds.num_steps,
+        "dataset": str(ds.root),
+        "notes": ds.notes,
+        "wall_s": round(time.time() - t0, 2),
+    }
+    if cfg.data.eval_dirs:
+        summary["eval_mse"] = trainer.eval_mse(run_dir)
+    return summary

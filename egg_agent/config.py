@@ -1,0 +1,171 @@
+"""The Hydra schema: structured configs (dataclasses in Hydra's ConfigStore) for every command.
+
+Each area keeps its own configuration beside its code (LeRobot style): the sim's ``EnvConfig`` in
+``envs/config.py``, the policy's ``ModelConfig`` in ``egg_agent/modules/config.py``, the data's
+``DataConfig`` in ``egg_agent/data/config.py``. This module composes them with the command-level nodes
+(train, collect, eval, report, bench) into ``EggConfig``, registered as ``egg_schema`` and placed first in
+``conf/config.yaml``'s defaults, so a wrong type or an unknown key fails at composition time. Value
+ranges that a type cannot express are checked by :func:`validate`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+from envs.config import EnvConfig
+from egg_agent.data.config import DataConfig, validate_data_config
+from egg_agent.errors import ConfigError
+from egg_agent.modules.config import ModelConfig
+
+STAGES = ("cae", "features", "mtrnn")
+LOGGERS = ("csv", "tensorboard")
+
+
+@dataclass
+class TrainConfig:
+    """Training stages (paper: CAE 1,500 epochs; MTRNN 20,000 epochs, Adam lr 1e-3)."""
+
+    stages: list[str] = field(default_factory=lambda: list(STAGES))
+    cae_epochs: int = 1500
+    cae_lr: float = 1e-3
+    cae_batch_size: int = 32
+    mtrnn_epochs: int = 20000
+    lr: float = 1e-3
+    #: clip the global gradient norm (0 = off)
+    grad_clip: float = 0.0
+    #: write a checkpoint every N epochs of a stage (and always at the end of a stage)
+    checkpoint_every: int = 500
+    log_every: int = 10
+    logger: str = "csv"
+    #: a previous run dir (or a checkpoint file) to continue from
+    resume: Optional[str] = None
+    #: torch intra-op threads for training (1 is fastest for the MTRNN's small matrices here)
+    threads: int = 1
+    #: use the fused BPTT implementation (identical losses to the plain one, much faster)
+    fused: bool = True
+    #: number of CAE reconstruction pairs in the PNG grid
+    grid_images: int = 8
+    progress: bool = True
+
+
+@dataclass
+class CollectConfig:
+    """Scripted-expert demonstrations (paper: 4 mixtures x 2 heats x 4 trials = 32 demos)."""
+
+    ingredients: list[str] = field(default_factory=lambda: ["plain", "seaweed", "corn", "sausage"])
+    heats: list[int] = field(default_factory=lambda: [180, 190])
+    trials: int = 4
+    workers: int = 1
+    #: output dataset folder (default: <run dir>/dataset); an existing one is resumed
+    out: Optional[str] = None
+    progress: bool = True
+    expert: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class EvalConfig:
+    """Closed-loop evaluation (paper: 5 trials per condition)."""
+
+    checkpoint: Optional[str] = None
+    ingredients: list[str] = field(default_factory=lambda: ["plain", "seaweed", "corn", "sausage"])
+    heats: list[int] = field(default_factory=lambda: [180, 190])
+    trials: int = 5
+    workers: int = 1
+    figures: bool = True
+    video: bool = False
+    progress: bool = True
+
+
+@dataclass
+class ReportConfig:
+    path: Optional[str] = None
+    figures: bool = True
+
+
+@dataclass
+class BenchConfig:
+    policy_steps: int = 200
+    rss_steps: int = 1000
+    mtrnn_episodes: int = 32
+    mtrnn_steps: int = 500
+    mtrnn_epochs: int = 3
+    sim: bool = True
+
+
+@dataclass
+class EggConfig:
+    command: str = "train"
+    #: experiment name (set by conf/experiment/*.yaml); the report groups runs by it
+    name: str = "default"
+    seed: int = 0
+    env: EnvConfig = field(default_factory=EnvConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    report: ReportConfig = field(default_factory=ReportConfig)
+    bench: BenchConfig = field(default_factory=BenchConfig)
+
+
+def repo_root() -> Path:
+    return Path(__file__).resolve().parents[1]
+
+
+def shared_path(rel: str = "") -> str:
+    """``${egg.shared:real_logs/x}``: a path under the project's ``shared/`` folder (beside the checkout;
+    ``EGG_AGENT_SHARED`` overrides)."""
+    base = Path(os.environ.get("EGG_AGENT_SHARED", repo_root().parent / "shared"))
+    return str((base / rel).resolve())
+
+
+def register() -> None:
+    ConfigStore.instance().store(name="egg_schema", node=EggConfig)
+    if not OmegaConf.has_resolver("egg.shared"):
+        OmegaConf.register_new_resolver("egg.shared", shared_path)
+
+
+def _check(cond: bool, key: str, expected: str, found) -> None:
+    if not cond:
+        raise ConfigError(f"{key}: expected {expected}, got {found!r}")
+
+
+def validate(cfg: DictConfig) -> None:
+    """Range checks the schema's types cannot express; raises ConfigError naming the key."""
+    from egg_agent.modules.config import validate as validate_model
+
+    t = cfg.train
+    for s in t.stages:
+        _check(s in STAGES, "train.stages", f"a subset of {list(STAGES)}", s)
+    for key in ("cae_epochs", "mtrnn_epochs", "checkpoint_every", "log_every", "threads", "cae_batch_size"):
+        _check(t[key] >= (0 if key.endswith("epochs") else 1), f"train.{key}", "a positive integer", t[key])
+    for key in ("lr", "cae_lr"):
+        _check(t[key] > 0, f"train.{key}", "a positive number", t[key])
+    _check(t.logger in LOGGERS, "train.logger", f"one of {list(LOGGERS)}", t.logger)
+    c = cfg.collect
+    _check(c.trials >= 1, "collect.trials", "an integer >= 1", c.trials)
+    _check(c.workers >= 1, "collect.workers", "an integer >= 1", c.workers)
+    e = cfg.eval
+    _check(e.trials >= 1, "eval.trials", "an integer >= 1", e.trials)
+    _check(e.workers >= 1, "eval.workers", "an integer >= 1", e.workers)
+    validate_model(cfg.model)
+    validate_data_config(cfg.data)
+    env_validate = _optional("envs.config", "validate")
+    if env_validate is not None:
+        env_validate(cfg.env)
+
+
+def _optional(module: str, name: str):
+    import importlib
+
+    return getattr(importlib.import_module(module), name, None)
+
+
+def to_container(cfg) -> dict:
+    return OmegaConf.to_container(cfg, resolve=True)

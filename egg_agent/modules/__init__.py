@@ -1,0 +1,1 @@
+"""Learning modules: CAE, modality attention, MTRNN, policy (paper, Method section)."""

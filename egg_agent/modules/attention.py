@@ -1,0 +1,32 @@
+"""Sensor-modality attention (paper, Eqs. 2-4).
+
+The IO input x_IO[t] is the "key" and the "value"; the previous fast-context output x_Cf[t] = y_Cf[t-1]
+(the paper's x_Cf[t-1] in Eq. 2 -- the Cf value of the previous step) is the "query":
+
+    u_A[t] = W_A [x_IO[t], x_Cf]                 (Eq. 2, one linear map on the concatenation)
+    y_A[t] = tanh(u_A[t])                         (Eq. 3)
+    A[t]   = sigmoid(softmax(y_A[t]))             (Eq. 4, softmax over all IO dimensions)
+
+A[t] has one weight per IO dimension and multiplies x_IO[t] on its way into Cf (Eq. 7). With
+``enabled=False`` (the ``no_attention`` ablation) A is identically 1 and W_A does not exist.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class ModalityAttention(nn.Module):
+    def __init__(self, io_dim: int, cf_size: int, enabled: bool = True, bias: bool = True):
+        super().__init__()
+        self.io_dim, self.cf_size, self.enabled = io_dim, cf_size, enabled
+        # W_A of Eq. 2 over [x_IO, x_Cf]; absent in the ablation.
+        self.linear = nn.Linear(io_dim + cf_size, io_dim, bias=bias) if enabled else None
+
+    def forward(self, x_io: torch.Tensor, x_cf: torch.Tensor) -> torch.Tensor:
+        """A[t] for x_IO [..., D] and the query x_Cf = y_Cf[t-1] [..., Cf]; returns [..., D]."""
+        if not self.enabled:
+            return torch.ones_like(x_io)
+        y_a = torch.tanh(self.linear(torch.cat([x_io, x_cf], -1)))  # Eqs. 2-3
+        return torch.sigmoid(torch.softmax(y_a, -1))  # Eq. 4

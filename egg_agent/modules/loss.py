@@ -1,0 +1,61 @@
+"""Training loss of the MTRNN (paper, Eq. 11): E = sum_t (y_IO[t-1] - T[t])^2, by BPTT.
+
+y_IO[t-1] (the prediction made at step t-1, :mod:`egg_agent.modules.mtrnn`) is compared with T[t] at
+every step t >= 1 where both t-1 and t are valid (``mask``, padding excluded). We report the *mean*
+over the valid elements instead of the sum (a constant factor: the same minimiser, and learning rates
+independent of the sequence length and batch size), in total and per modality (+ "image" for both views).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from egg_agent.modules.io import masked_modality_mse
+from egg_agent.modules.mtrnn import MTRNN, MTRNNCell, plain_sequence
+
+
+def _cell(mtrnn) -> MTRNNCell:
+    if isinstance(mtrnn, MTRNNCell):
+        return mtrnn
+    if isinstance(mtrnn, MTRNN):
+        return mtrnn.cell
+    cell = getattr(mtrnn, "mtrnn", None)  # EggModel
+    if cell is not None:
+        return _cell(cell)
+    raise TypeError(f"expected an MTRNN / MTRNNCell / EggModel, got {type(mtrnn).__name__}")
+
+
+def mtrnn_predict(mtrnn, t_seq: torch.Tensor, impl: str = "fast") -> torch.Tensor:
+    """y_IO [B, T, D] over T [B, T, D], each sequence starting at an episode start (zero state)."""
+    cell = _cell(mtrnn)
+    if impl == "fast":
+        from egg_agent.modules.mtrnn_fast import fast_sequence
+
+        return fast_sequence(cell, t_seq)
+    if impl == "plain":
+        return plain_sequence(cell, t_seq)
+    raise ValueError(f"impl: expected 'fast' or 'plain', got {impl!r}")
+
+
+def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, impl: str = "fast"):
+    """Eq. 11 over a batch of sequences.
+
+    Args:
+        mtrnn: the :class:`~egg_agent.modules.mtrnn.MTRNN` module (or its cell, or an EggModel).
+        t_seq: T [B, T, D] (normalised, layout :func:`~egg_agent.modules.io.io_layout`).
+        mask: bool [B, T], True on valid (non-padding) steps; None = all valid.
+        impl: "fast" (:mod:`~egg_agent.modules.mtrnn_fast`) or "plain" (per-step reference).
+
+    Returns:
+        ``(loss, per_modality)``: the differentiable mean squared error over valid elements, and a dict of
+        detached 0-d tensors ``{"total", <modality>..., "image"?}``.
+    """
+    cell = _cell(mtrnn)
+    if mask is None:
+        mask = torch.ones(t_seq.shape[:2], dtype=torch.bool, device=t_seq.device)
+    mask = mask.reshape(t_seq.shape[:2]).to(torch.bool)
+    y = mtrnn_predict(cell, t_seq, impl)
+    valid = mask[:, 1:] & mask[:, :-1]
+    per = masked_modality_mse(y[:, :-1], t_seq[:, 1:], valid, cell.layout)
+    loss = per["total"]
+    return loss, {k: v.detach() for k, v in per.items()}

@@ -1,0 +1,160 @@
+"""The behaviour-cloning policy (paper, Fig. "proposed learning model"), composed from config.
+
+    normalise sensors -> CAE encoders -> assemble T[t] (Eq. 5) -> MTRNN (Eqs. 2-10) -> action
+
+The action is the predicted motor angles y_IO^Mot[t] (the prediction of the next joint angles),
+de-normalised to radians with the dataset's min-max statistics -- the target angles sent to the
+impedance-controlled arm.
+
+Keys: sensors ``("observation", "joint_angle"|"joint_torque"|"tactile")`` -> ``("normalized", modality)``;
+images ``("observation", "image", view)`` -> ``("observation", "feature", view)``; T[t] at
+``("mtrnn", "input")``; MTRNN outputs under ``("mtrnn", ...)``; ``"action"`` float32 [7] rad.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from torch import nn
+
+from egg_agent.modules.cae import CAE, make_encoder_module
+from egg_agent.modules.config import IMAGE_VIEWS, ModelConfig, model_config_from_dict, validate
+from egg_agent.modules.io import IO_KEY, IO_SOURCE_KEYS, Layout, assemble_io, io_layout
+from egg_agent.modules.mtrnn import MTRNN, OUT_KEYS, MTRNNCell
+from egg_agent.normalize import SENSOR_KEYS, Normalizer
+
+ACTION_KEY = "action"
+
+
+class EggModel(nn.Module):
+    """All trainable parts: ``cae_whole`` / ``cae_trimmed`` (when those modalities are enabled) and
+    ``mtrnn`` (the :class:`~egg_agent.modules.mtrnn.MTRNN` tensordict module). Its ``state_dict()`` is
+    the checkpoint's ``"model"`` entry."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        validate(cfg)
+        self.cfg = cfg
+        self.layout = io_layout(cfg)
+        self.caes = nn.ModuleDict(
+            {IMAGE_VIEWS[m]: CAE(cfg.cae, cfg.cae.mid_whole if m == "image_whole" else cfg.cae.mid_trimmed)
+             for m, _, _ in self.layout if m in IMAGE_VIEWS}
+        )
+        self.mtrnn = MTRNN(MTRNNCell(self.layout, cfg.mtrnn, cfg.feedback, attention=cfg.attention))
+
+
+def build_model(cfg: ModelConfig) -> EggModel:
+    return EggModel(cfg)
+
+
+class NormalizeSensors(TensorDictModuleBase):
+    """Min-max normalisation of the sensor modalities (paper, "Task setting"): raw -> ("normalized", m)."""
+
+    def __init__(self, normalizer: Normalizer, modalities):
+        super().__init__()
+        self.normalizer = normalizer
+        self.modalities = [m for m in modalities if m in SENSOR_KEYS]
+        missing = [m for m in self.modalities if m not in normalizer.stats]
+        if missing:
+            raise ValueError(f"normalizer: no statistics for modalities {missing}")
+        self.in_keys = [SENSOR_KEYS[m] for m in self.modalities]
+        self.out_keys = [IO_SOURCE_KEYS[m] for m in self.modalities]
+
+    def forward(self, td):
+        for m, src, dst in zip(self.modalities, self.in_keys, self.out_keys):
+            td.set(dst, self.normalizer.normalize(m, td.get(src).to(torch.float32)))
+        return td
+
+
+class AssembleIO(TensorDictModuleBase):
+    """T[t] (Eq. 5) from the modality blocks -> ``("mtrnn", "input")`` (see :func:`assemble_io`)."""
+
+    def __init__(self, layout: Layout):
+        super().__init__()
+        self.layout = layout
+        self.in_keys = [IO_SOURCE_KEYS[m] for m, _, _ in layout]
+        self.out_keys = [IO_KEY]
+
+    def forward(self, td):
+        td.set(IO_KEY, assemble_io(td, self.layout))
+        return td
+
+
+class MotorAction(nn.Module):
+    """Predicted (normalised) motor angles y_IO^Mot -> radians."""
+
+    def __init__(self, normalizer: Normalizer, layout: Layout):
+        super().__init__()
+        self.normalizer = normalizer
+        (self.start, self.stop), = [(a, b) for m, a, b in layout if m == "motor"]
+
+    def forward(self, y_io):
+        return self.normalizer.denormalize("motor", y_io[..., self.start:self.stop])
+
+
+def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None = None,
+                   image_input: str | None = None) -> TensorDictSequential:
+    """normalise -> (CAE encoders) -> T[t]: the part of the policy in front of the MTRNN.
+
+    Training can run it on a [B, T] tensordict of demonstrations to get T (``("mtrnn", "input")``).
+    ``image_input`` ("image" | "feature", default ``cfg.image_input``): encode
+    ``("observation","image",view)`` with the model's CAEs, or read precomputed
+    ``("observation","feature",view)``.
+    """
+    image_input = cfg.image_input if image_input is None else image_input
+    layout = io_layout(cfg)
+    parts: list[TensorDictModuleBase] = [NormalizeSensors(normalizer, [m for m, _, _ in layout])]
+    if image_input == "image":
+        for m, _, _ in layout:
+            if m in IMAGE_VIEWS:
+                if model is None:
+                    raise ValueError("make_io_module: image_input='image' needs the model (its CAEs)")
+                parts.append(make_encoder_module(model.caes[IMAGE_VIEWS[m]], IMAGE_VIEWS[m]))
+    elif image_input != "feature":
+        raise ValueError(f"image_input: expected 'image' or 'feature', got {image_input!r}")
+    parts.append(AssembleIO(layout))
+    return TensorDictSequential(*parts)
+
+
+def make_policy(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None = None,
+                image_input: str | None = None) -> TensorDictSequential:
+    """The full policy (a new :class:`EggModel` from ``cfg`` when ``model`` is None).
+
+    Writes ``"action"`` (radians) and the MTRNN outputs/state keys; needs ``"is_init"`` (InitTracker)
+    and the MTRNN primer on the env (``torchrl.modules.utils.get_primers_from_module(policy)``).
+    """
+    model = build_model(cfg) if model is None else model
+    io = make_io_module(cfg, normalizer, model, image_input)
+    act = TensorDictModule(MotorAction(normalizer, model.layout), in_keys=[OUT_KEYS["y_io"]], out_keys=[ACTION_KEY])
+    return TensorDictSequential(io, model.mtrnn, act)
+
+
+def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_location="cpu"):
+    """``(policy, model, model_cfg, normalizer)`` from a checkpoint file or an already loaded dict.
+
+    Checkpoint format (lead's contract): ``{"model": EggModel.state_dict() (or the policy's), "normalizer":
+    Normalizer.state_dict(), "config": <resolved config as a dict or JSON string>, ...}``; the model
+    config is ``config["model"]`` (or ``config`` itself if it has no "model" key). Loaded with
+    ``torch.load(weights_only=True)``: nothing is unpickled.
+    """
+    ckpt = path_or_ckpt
+    if not isinstance(ckpt, Mapping):
+        ckpt = torch.load(ckpt, map_location=map_location, weights_only=True)
+    conf = ckpt["config"]
+    if isinstance(conf, str):
+        conf = json.loads(conf)
+    model_cfg = model_config_from_dict(conf["model"] if "model" in conf else conf)
+    normalizer = Normalizer.from_state_dict(ckpt["normalizer"])
+    model = build_model(model_cfg)
+    policy = make_policy(model_cfg, normalizer, model, image_input)
+    sd = ckpt["model"]
+    own = model.state_dict()
+    if set(sd) == set(own):
+        model.load_state_dict(sd)
+    else:  # a state_dict of the composed policy (it shares the model's parameters)
+        policy.load_state_dict(sd)
+    model.eval()
+    return policy, model, model_cfg, normalizer

@@ -1,0 +1,62 @@
+"""Shared fixtures: the repo root, the shared/ folder with the real logs, a CLI runner (real subprocess)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("EGG_AGENT_SHARED", ROOT.parent / "shared"))
+REAL_LOGS = SHARED / "real_logs"
+
+
+class CLIResult:
+    def __init__(self, proc: subprocess.CompletedProcess):
+        self.proc = proc
+        self.returncode = proc.returncode
+        self.stdout = proc.stdout
+        self.stderr = proc.stderr
+
+    @property
+    def run_dir(self) -> Path:
+        last = self.stdout.strip().splitlines()[-1]
+        assert last.startswith("run dir: "), f"last stdout line is {last!r}\nstderr:\n{self.stderr[-3000:]}"
+        return Path(last[len("run dir: "):])
+
+    @property
+    def summary(self) -> dict:
+        return json.loads((self.run_dir / "summary.json").read_text())
+
+
+def run_cli(*args: str, cwd: Path, timeout: float = 600, env: dict | None = None) -> CLIResult:
+    """``python -m egg_agent ARGS`` in a real subprocess (the way a user runs it)."""
+    e = dict(os.environ)
+    e.setdefault("EGG_AGENT_SHARED", str(SHARED))
+    e["PYTHONPATH"] = str(ROOT) + os.pathsep + e.get("PYTHONPATH", "")
+    e.update(env or {})
+    proc = subprocess.run([sys.executable, "-m", "egg_agent", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout, env=e)
+    return CLIResult(proc)
+
+
+@pytest.fixture
+def cli(tmp_path):
+    def _run(*args, **kw):
+        kw.setdefault("cwd", tmp_path)
+        return run_cli(*args, **kw)
+
+    return _run
+
+
+@pytest.fixture(scope="session")
+def real_logs() -> Path:
+    if not (REAL_LOGS / "train_normal_4_1").is_dir():
+        pytest.skip(f"real logs not found at {REAL_LOGS}")
+    return REAL_LOGS

@@ -1,0 +1,68 @@
+"""Training maths: Eq. 11 loss with padding masks; the fast BPTT equals the plain per-step reference
+(losses and gradients), with and without attention / biases."""
+
+import pytest
+import torch
+
+from egg_agent.modules.config import FeedbackConfig, ModelConfig, MTRNNConfig
+from egg_agent.modules.io import io_layout
+from egg_agent.modules.loss import mtrnn_loss, mtrnn_predict
+from egg_agent.modules.mtrnn import MTRNNCell
+
+
+def _cell(attention=True, bias=True, modalities=None, seed=0):
+    torch.manual_seed(seed)
+    cfg = ModelConfig(mtrnn=MTRNNConfig(cf_size=10, cs_size=4, bias=bias), attention=attention,
+                      feedback=FeedbackConfig(motor=0.9, torque=0.2, tactile=0.5, image=0.6))
+    if modalities:
+        cfg.modalities = modalities
+    return MTRNNCell(io_layout(cfg), cfg.mtrnn, cfg.feedback, attention=attention)
+
+
+def _grads(cell, T, mask, impl):
+    cell.zero_grad()
+    loss, per = mtrnn_loss(cell, T, mask, impl)
+    loss.backward()
+    return loss.detach(), per, {n: p.grad.clone() for n, p in cell.named_parameters()}
+
+
+@pytest.mark.parametrize("attention,bias", [(True, True), (False, True), (True, False)])
+def test_fast_equals_plain(attention, bias):
+    cell = _cell(attention, bias)
+    T = torch.rand(5, 40, cell.io_dim) * 1.8 - 0.9
+    mask = torch.ones(5, 40, dtype=torch.bool)
+    mask[1, 25:] = mask[3, 10:] = False
+    lp, pp, gp = _grads(cell, T, mask, "plain")
+    lf, pf, gf = _grads(cell, T, mask, "fast")
+    assert abs(lp - lf) <= 1e-5
+    for k in pp:
+        assert abs(pp[k] - pf[k]) <= 1e-5, k
+    for n in gp:
+        torch.testing.assert_close(gf[n], gp[n], atol=1e-5, rtol=1e-4, msg=n)
+
+
+def test_loss_is_eq11_over_valid_steps():
+    cell = _cell(modalities=["torque", "tactile", "motor"])
+    T = torch.rand(3, 9, 18)
+    mask = torch.ones(3, 9, dtype=torch.bool)
+    mask[2, 6:] = False
+    loss, per = mtrnn_loss(cell, T, mask, "plain")
+    with torch.no_grad():
+        y = mtrnn_predict(cell, T, "plain")
+    errs = [((y[b, t - 1] - T[b, t]) ** 2) for b in range(3) for t in range(1, 9) if mask[b, t]]
+    e = torch.stack(errs)
+    torch.testing.assert_close(loss.detach(), e.mean())
+    torch.testing.assert_close(per["motor"], e[:, 11:].mean())
+    torch.testing.assert_close(per["tactile"], e[:, 7:11].mean())
+    assert "image" not in per
+    # padding content does not matter
+    T2 = T.clone()
+    T2[2, 6:] = 5.0
+    torch.testing.assert_close(mtrnn_loss(cell, T2, mask, "fast")[0].detach(), loss.detach(), atol=1e-6, rtol=0)
+
+
+def test_image_group_in_per_modality():
+    cell = _cell()
+    _, per = mtrnn_loss(cell, torch.rand(2, 6, 68), None, "fast")
+    assert set(per) == {"total", "image_whole", "image_trimmed", "image", "torque", "tactile", "motor"}
+    torch.testing.assert_close(per["image"], (per["image_whole"] * 20 + per["image_trimmed"] * 30) / 50)

@@ -1,0 +1,84 @@
+"""Training on the real robot logs: eval_mse on the held-out log, checkpoints, resume after a kill."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import torch
+
+from tests.conftest import ROOT, SHARED
+
+pytestmark = pytest.mark.slow
+
+
+def test_real_logs_eval_mse(cli, real_logs):
+    r = cli("train", "+experiment=real_logs", "train.mtrnn_epochs=30", "train.log_every=10", "train.progress=false")
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = r.summary
+    em = s["eval_mse"]
+    assert set(em) == {"total", "motor", "torque", "tactile", "image"}
+    assert all(isinstance(em[k], float) and em[k] >= 0 for k in em)
+    # the losses are logged per modality by torchrl's CSV logger
+    logs = list((r.run_dir / "logs").rglob("mtrnn/motor.csv"))
+    assert logs and len(logs[0].read_text().splitlines()) == 3
+
+
+def test_sensor_only_model_reports_null_image(cli, real_logs):
+    r = cli("train", "+experiment=smoke", "model.modalities=[torque,tactile,motor]",
+            f"data.eval_dirs=[{real_logs / 'test_normal_4_1'}]")
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = r.summary
+    assert s["io_dim"] == 18 and s["eval_mse"]["image"] is None and s["eval_mse"]["motor"] > 0
+
+
+def _last_checkpoint_epoch(run_root):
+    for p in run_root.glob("outputs/train/*/checkpoints/last.pt"):
+        try:
+            ck = torch.load(p, weights_only=True)
+        except Exception:  # noqa: BLE001 - being replaced right now
+            continue
+        if ck["stage"] == "mtrnn" and ck["epoch"] > 0:
+            return p.parents[1], ck["epoch"]
+    return None, 0
+
+
+def test_resume_after_kill_matches_uninterrupted(tmp_path, real_logs):
+    args = ["train", "+experiment=smoke", "train.mtrnn_epochs=300", "train.checkpoint_every=20", "train.log_every=300"]
+    env = dict(os.environ, EGG_AGENT_SHARED=str(SHARED), PYTHONPATH=str(ROOT))
+    full_dir, killed_dir = tmp_path / "full", tmp_path / "killed"
+    full_dir.mkdir(), killed_dir.mkdir()
+    full = subprocess.run([sys.executable, "-m", "egg_agent", *args], cwd=full_dir, env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert full.returncode == 0, full.stderr[-2000:]
+    full_summary = json.loads((full_dir / full.stdout.strip().splitlines()[-1][len("run dir: "):] / "summary.json").read_text())
+
+    proc = subprocess.Popen([sys.executable, "-m", "egg_agent", *args], cwd=killed_dir, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run_dir, epoch = None, 0
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        run_dir, epoch = _last_checkpoint_epoch(killed_dir)
+        if epoch > 0:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the run finished before it could be killed"
+    assert run_dir is not None and 0 < epoch < 300
+    assert not (run_dir / "summary.json").exists()
+
+    resumed = subprocess.run([sys.executable, "-m", "egg_agent", *args, f"train.resume={run_dir}"], cwd=killed_dir,
+                             env=env, capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "resuming from" in resumed.stderr
+    res_summary = json.loads((killed_dir / resumed.stdout.strip().splitlines()[-1][len("run dir: "):] / "summary.json").read_text())
+    a, b = full_summary["final_loss"]["mtrnn"], res_summary["final_loss"]["mtrnn"]
+    assert res_summary["epochs"]["mtrnn"] == 300
+    for k in a:
+        assert b[k] == pytest.approx(a[k], abs=1e-7), k
