@@ -105,6 +105,24 @@ def prevalidate(command: str, overrides: list[str]) -> None:
     GlobalHydra.instance().clear()
 
 
+#: ``COMMAND KEY=...`` shorthands for the node a command reads (``evaluate checkpoint=X``).
+SHORTHANDS = {"evaluate": {"checkpoint": "eval.checkpoint"}, "report": {"path": "report.path"}}
+#: a bare first argument of these commands is a path (``report PATH``)
+POSITIONAL = {"report": "report.path", "evaluate": "eval.checkpoint"}
+
+
+def shorthand(command: str, rest: list[str]) -> list[str]:
+    out = []
+    for i, a in enumerate(rest):
+        if i == 0 and command in POSITIONAL and not a.startswith(("-", "+", "~")) and "=" not in a:
+            a = f"{POSITIONAL[command]}={Path(a).expanduser().resolve()}"
+        key = a.split("=", 1)[0]
+        if "=" in a and key in SHORTHANDS.get(command, {}):
+            a = f"{SHORTHANDS[command][key]}={a.split('=', 1)[1]}"
+        out.append(a)
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     cmds = available_commands()
@@ -114,6 +132,7 @@ def main(argv: list[str] | None = None) -> None:
     command, rest = argv[0], argv[1:]
     if command not in cmds:
         fail(f"unknown command {command!r}; expected one of {', '.join(cmds)}")
+    rest = shorthand(command, rest)
     multirun = any(a in ("-m", "--multirun") for a in rest)
     info_only = any(a.startswith("--") and a not in ("--multirun",) for a in rest) or "-c" in rest
     overrides = [a for a in rest if not a.startswith("-")]

@@ -125,7 +125,7 @@ def _epoch(cell, t_seq, impl) -> tuple[float, float, dict]:
     loss, _ = mtrnn_loss(cell, t_seq, None, impl)
     loss.backward()
     dt = time.perf_counter() - t0
-    return dt, float(loss), {n: p.grad.detach().clone() for n, p in cell.named_parameters()}
+    return dt, float(loss.detach()), {n: p.grad.detach().clone() for n, p in cell.named_parameters()}
 
 
 def mtrnn_epoch_s(episodes: int = 32, steps: int = 500, cfg: ModelConfig | None = None, repeats: int = 3,

@@ -18,10 +18,10 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from envs.config import EnvConfig
 from egg_agent.data.config import DataConfig, validate_data_config
 from egg_agent.errors import ConfigError
 from egg_agent.modules.config import ModelConfig
+from envs.config import EnvConfig
 
 STAGES = ("cae", "features", "mtrnn")
 LOGGERS = ("csv", "tensorboard")
@@ -94,8 +94,11 @@ class BenchConfig:
     rss_steps: int = 1000
     mtrnn_episodes: int = 32
     mtrnn_steps: int = 500
+    #: repeats of the epoch timing (best of)
     mtrnn_epochs: int = 3
     sim: bool = True
+    #: steps of the sim episode (None: the env's default episode length)
+    sim_steps: Optional[int] = None
 
 
 @dataclass

@@ -101,7 +101,7 @@ class EnvConfig:
     # --- thermodynamics (per nominal second, scaled by cook_speed) --------------------------------
     initial_temp: float = 20.0
     ambient_temp: float = 25.0
-    floor_transfer: float = 0.012
+    floor_transfer: float = 0.02
     """Heat-transfer rate pan floor -> touching particle (1/s)."""
     conduction: float = 0.02
     """Heat-transfer rate between touching particles (1/s per neighbour)."""

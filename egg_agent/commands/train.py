@@ -76,6 +76,9 @@ def make_model_config(cfg: DictConfig, ds: EggDataset):
 def open_data(cfg: DictConfig, which: str, run_dir: Path) -> EggDataset:
     """Build/open a dataset from ``data.paths`` (``which="train"``) or ``data.eval_dirs`` ("eval"); derived
     data (CAE features, normaliser) of this run goes to the run dir, so parallel runs never share it."""
+    if which == "train" and not cfg.data.paths:
+        raise ConfigError("data.paths: expected sim demo datasets (the `collect` command's output) or real-log "
+                          "folders, got none (e.g. +experiment=real_logs, or data.paths=[<collect run dir>/dataset])")
     built = dataset_from_config(cfg.data, which)
     ds = EggDataset(built.root, cache_dir=run_dir / "data_cache" / which)
     for n in ds.notes:

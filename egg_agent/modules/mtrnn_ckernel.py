@@ -32,20 +32,21 @@ C_SOURCE = r"""
 
 static inline float f_exp(float x) {
     /* Cephes expf, branch-free: e^x = 2^n * e^r, |r| <= ln2/2 */
-    x = x > 88.3762626647949f ? 88.3762626647949f : x;
+    x = x > 88.0f ? 88.0f : x;
     x = x < -87.0f ? -87.0f : x;
-    float fx = __builtin_floorf(x * 1.44269504088896341f + 0.5f);
+    float v = x * 1.44269504088896341f + 0.5f;
+    int32_t n = (int32_t)v;                 /* truncation; floor for negative v below */
+    n -= (int32_t)(v < (float)n);
+    float fx = (float)n;
     float r = x - fx * 0.693359375f;
     r = r + fx * 2.12194440e-4f;
     float z = r * r;
     float y = ((((1.9875691500E-4f * r + 1.3981999507E-3f) * r + 8.3334519073E-3f) * r
                 + 4.1665795894E-2f) * r + 1.6666665459E-1f) * r + 5.0000001201E-1f;
     y = y * z + r + 1.0f;
-    int32_t n = (int32_t)fx;
-    int32_t bits = (n + 127) << 23;
-    float p;
-    memcpy(&p, &bits, sizeof(p));
-    return y * p;
+    union { int32_t i; float f; } p;
+    p.i = (n + 127) << 23;
+    return y * p.f;
 }
 
 static inline float f_tanh(float x) {
@@ -202,7 +203,8 @@ void mtrnn_backward(int B, int T, int D, int CF, int CS, int att,
 }
 """
 
-_FLAGS = ["-O3", "-march=native", "-fPIC", "-shared", "-fno-math-errno", "-std=c99"]
+_BASE_FLAGS = ["-O3", "-fPIC", "-shared", "-fno-math-errno", "-std=c99"]
+_FLAG_SETS = [[*_BASE_FLAGS, "-march=native"], _BASE_FLAGS]  # the second if the compiler rejects -march=native
 _lock = threading.Lock()
 _lib = None
 _error: str | None = None
@@ -233,23 +235,36 @@ def _compiler() -> str | None:
     return None
 
 
+def _compile(cc: str, flags: list[str]) -> Path:
+    key = hashlib.sha256("\n".join([C_SOURCE, " ".join(flags), cc, _cpu_key(), sys.platform]).encode()).hexdigest()[:16]
+    out = _cache_dir() / f"mtrnn_{key}.so"
+    if out.exists():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=".build_") as tmp:
+        src = Path(tmp) / "mtrnn.c"
+        src.write_text(C_SOURCE)
+        so = Path(tmp) / "mtrnn.so"
+        proc = subprocess.run([cc, *flags, str(src), "-o", str(so), "-lm"], capture_output=True, text=True, timeout=120)
+        if proc.returncode != 0:
+            raise RuntimeError(f"compiling the MTRNN kernel failed: {proc.stderr.strip()[:300]}")
+        os.replace(so, out)  # atomic; concurrent builders write identical files
+    return out
+
+
 def _build() -> ctypes.CDLL:
     cc = _compiler()
     if cc is None:
         raise RuntimeError("no C compiler (cc/gcc/clang) on PATH")
-    key = hashlib.sha256("\n".join([C_SOURCE, " ".join(_FLAGS), cc, _cpu_key(), sys.platform]).encode()).hexdigest()[:16]
-    out = _cache_dir() / f"mtrnn_{key}.so"
-    if not out.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=out.parent, prefix=".build_") as tmp:
-            src = Path(tmp) / "mtrnn.c"
-            src.write_text(C_SOURCE)
-            so = Path(tmp) / "mtrnn.so"
-            proc = subprocess.run([cc, *_FLAGS, str(src), "-o", str(so)], capture_output=True, text=True, timeout=120)
-            if proc.returncode != 0:
-                raise RuntimeError(f"compiling the MTRNN kernel failed: {proc.stderr.strip()[:500]}")
-            os.replace(so, out)  # atomic: concurrent builders produce identical files
-    lib = ctypes.CDLL(str(out))
+    errors = []
+    for flags in _FLAG_SETS:
+        try:
+            lib = ctypes.CDLL(str(_compile(cc, flags)))
+            break
+        except (RuntimeError, OSError, subprocess.SubprocessError) as err:
+            errors.append(str(err))
+    else:
+        raise RuntimeError("; ".join(errors))
     i, f, p = ctypes.c_int, ctypes.c_float, ctypes.c_void_p
     lib.mtrnn_forward.argtypes = [i] * 6 + [p, p, f, f, f, f] + [p] * 3 + [p] * 4 + [p] * 3 + [p] * 2 + [p] * 6
     lib.mtrnn_forward.restype = None

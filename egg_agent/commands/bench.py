@@ -1,0 +1,76 @@
+"""``python -m egg_agent bench``: the performance benchmarks of DESIGN.md, in one run.
+
+Writes ``bench.json`` (``policy_step_ms: {median, p90}``, ``mtrnn_epoch_s: {ours, plain}`` measured in
+the same run on the same data, ``policy_peak_rss_mb``, ``sim_episode_s``, ``machine``) and ``bench.md``
+(a markdown table) to the run dir. Sizes come from the ``bench`` config node; the model sizes are the
+configured model's (the paper's by default).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+from egg_agent import bench_model
+from egg_agent.atomic import write_json, write_text
+from egg_agent.logging_utils import note
+from egg_agent.modules.config import model_config_from_dict
+
+
+def markdown(b: dict) -> str:
+    m = b["machine"]
+    rows = [
+        ("policy step, batch 1 (2 CAE encoders + attention + MTRNN), median", f"{b['policy_step_ms']['median']:.2f} ms", "≤ 5 ms"),
+        ("policy step, p90", f"{b['policy_step_ms']['p90']:.2f} ms", ""),
+    ]
+    e = b["mtrnn_epoch_s"]
+    rows += [
+        (f"MTRNN epoch ({e['episodes']} ep × {e['steps']} steps, {e['io_dim']}-dim IO), ours ({e.get('kernel', '')}, "
+         f"{e['ours_threads']} thread)", f"{e['ours']:.3f} s", "≥ 10× faster than plain"),
+        (f"MTRNN epoch, plain per-step nn.Linear ({e['plain_threads']} threads)", f"{e['plain']:.3f} s", ""),
+    ]
+    if "plain_1thread" in e:
+        rows.append(("MTRNN epoch, plain per-step nn.Linear (1 thread)", f"{e['plain_1thread']:.3f} s", ""))
+    rows.append(("speed-up vs the faster plain variant (loss diff)", f"{e['speedup']:.1f}× ({e['loss_diff']:.1e})", ""))
+    r = b["policy_peak_rss_mb"]
+    rows.append((f"peak RSS: load checkpoint + {r['steps']} policy steps", f"{r['peak_rss_mb']:.0f} MB", "≤ 600 MB"))
+    if b.get("sim_episode_s") is not None:
+        s = b.get("sim", {})
+        rows.append((f"sim: one default episode ({s.get('steps', '?')} steps, both images every step)",
+                     f"{b['sim_episode_s']:.1f} s", "≤ 30 s"))
+        if "step_ms" in s:
+            rows.append(("sim: step median / max", f"{s['step_ms']['median']:.1f} / {s['step_ms']['max']:.1f} ms",
+                         "max ≤ 5× median"))
+    lines = [f"Machine: {m['cpu']}, {m['cores']} cores, torch {m['torch']} ({m['torch_threads']} threads)", "",
+             "| benchmark | measured | target |", "|---|---|---|"]
+    lines += [f"| {a} | {v} | {t} |" for a, v, t in rows]
+    return "\n".join(lines) + "\n"
+
+
+def run(cfg: DictConfig, run_dir: Path) -> dict:
+    c = cfg.bench
+    model_cfg = model_config_from_dict(cfg.model)
+    note("bench: policy step latency ...")
+    out = {"policy_step_ms": bench_model.policy_step_ms(model_cfg, steps=int(c.policy_steps))}
+    note("bench: MTRNN training epoch, ours vs plain ...")
+    out["mtrnn_epoch_s"] = bench_model.mtrnn_epoch_s(episodes=int(c.mtrnn_episodes), steps=int(c.mtrnn_steps),
+                                                     cfg=model_cfg, repeats=int(c.mtrnn_epochs))
+    note("bench: peak memory of a policy process ...")
+    out["policy_peak_rss_mb"] = bench_model.policy_peak_rss_mb(steps=int(c.rss_steps), cfg=model_cfg)
+    out["sim_episode_s"] = None
+    if c.sim:
+        from envs.bench import sim_episode_benchmark
+
+        note("bench: one default sim episode ...")
+        sim = sim_episode_benchmark(n_steps=c.sim_steps or None)
+        out["sim"] = sim
+        out["sim_episode_s"] = sim["sim_episode_s"]
+    out["machine"] = bench_model.machine_info()
+    write_json(run_dir / "bench.json", out)
+    md = markdown(out)
+    write_text(run_dir / "bench.md", md)
+    print(md)
+    return {"bench": str(run_dir / "bench.json"), "table_md": str(run_dir / "bench.md"),
+            "policy_step_ms": out["policy_step_ms"]["median"], "mtrnn_speedup": out["mtrnn_epoch_s"]["speedup"],
+            "policy_peak_rss_mb": out["policy_peak_rss_mb"]["peak_rss_mb"], "sim_episode_s": out["sim_episode_s"]}

@@ -1,0 +1,25 @@
+"""``python -m egg_agent bench`` at tiny sizes: bench.json has the contract's fields and bench.md a table."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+
+def test_bench_writes_json_and_markdown(cli):
+    r = cli("bench", "bench.policy_steps=5", "bench.rss_steps=5", "bench.mtrnn_episodes=2", "bench.mtrnn_steps=12",
+            "bench.mtrnn_epochs=1", "bench.sim=true", "bench.sim_steps=4", "model.cae.image_size=32",
+            "model.cae.fc_hidden=64")
+    assert r.returncode == 0, r.stderr[-3000:]
+    b = json.loads((r.run_dir / "bench.json").read_text())
+    assert b["policy_step_ms"]["median"] > 0 and b["policy_step_ms"]["p90"] >= b["policy_step_ms"]["median"]
+    assert b["mtrnn_epoch_s"]["ours"] > 0 and b["mtrnn_epoch_s"]["plain"] > 0
+    assert b["mtrnn_epoch_s"]["loss_diff"] < 1e-5
+    assert b["policy_peak_rss_mb"]["peak_rss_mb"] > 50
+    assert b["sim_episode_s"] > 0 and b["sim"]["steps"] == 4
+    assert {"cpu", "cores", "torch_threads"} <= set(b["machine"])
+    md = (r.run_dir / "bench.md").read_text()
+    assert "| benchmark | measured | target |" in md and "MTRNN epoch" in md
