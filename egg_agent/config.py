@@ -56,21 +56,54 @@ class TrainConfig:
 
 @dataclass
 class CollectConfig:
-    """Scripted-expert demonstrations (paper: 4 mixtures x 2 heats x 4 trials = 32 demos)."""
+    """Scripted-expert demonstrations (paper: 4 mixtures x 2 heats x 4 trials = 32 demos).
+
+    ``mode``: ``expert`` (the privileged scripted expert), ``replay`` (open-loop replay of the joint
+    commands of the expert episodes in ``replay_from``, each in a fresh episode of the same condition with
+    another seed) or ``random`` (random smooth motion); see ``egg_agent/baselines.py``."""
 
     ingredients: list[str] = field(default_factory=lambda: ["plain", "seaweed", "corn", "sausage"])
     heats: list[int] = field(default_factory=lambda: [180, 190])
     trials: int = 4
+    #: first trial number (episode seed = 1000 * seed + trial)
+    first_trial: int = 0
     workers: int = 1
     #: output dataset folder (default: <run dir>/dataset); an existing one is resumed
     out: Optional[str] = None
     progress: bool = True
+    #: envs.expert.ExpertConfig overrides, e.g. collect.expert.speed=0.02
     expert: dict[str, Any] = field(default_factory=dict)
+    mode: str = "expert"
+    #: replay mode: the expert dataset whose episodes are replayed
+    replay_from: Optional[str] = None
+    #: replay mode: offset added to the trial's seed so a replay never runs on its recording's seed
+    replay_seed_offset: int = 500
+    #: collector polling granularity (env steps per worker per collector batch)
+    frames_per_worker: int = 32
+    #: store the images (False: sensors only; much smaller datasets, e.g. for baselines)
+    images: bool = True
+
+
+@dataclass
+class SafetyConfig:
+    """Rollout safety guard (egg_agent/rollout.py ``SafetyGuard``), the ``eval.safety`` node."""
+
+    #: a prediction outside the joint limits: "hold" the last safe command or "clip" it to the limits
+    out_of_range: str = "hold"
+    #: shrink the joint limits by this much (rad) before checking
+    joint_margin_rad: float = 0.0
+    #: hold the last safe command when |torque| exceeds this fraction of the env's safety limit
+    torque_fraction: float = 1.0
 
 
 @dataclass
 class EvalConfig:
-    """Closed-loop evaluation (paper: 5 trials per condition)."""
+    """Closed-loop evaluation (paper: 5 trials per condition).
+
+    Seeds: trial k of every condition runs the sim seed ``seed_base + 1000 * seed + k`` (the same seeds
+    for every condition and every checkpoint: paired comparisons across ablations). ``collect`` uses
+    seeds below ``seed_base`` for the demos, so evaluation never replays a training episode.
+    """
 
     checkpoint: Optional[str] = None
     ingredients: list[str] = field(default_factory=lambda: ["plain", "seaweed", "corn", "sausage"])
@@ -80,12 +113,38 @@ class EvalConfig:
     figures: bool = True
     video: bool = False
     progress: bool = True
+    #: evaluation seed set (see the seed scheme above)
+    seed: int = 0
+    seed_base: int = 1_000_000
+    #: "model" (the checkpoint's policy); baselines: "expert" (the scripted expert), "random" (uniform targets
+    #: around home), "hold" (keep the current pose)
+    policy: str = "model"
+    #: radius (rad) of the random baseline's targets around the home pose
+    random_radius: float = 0.3
+    #: env steps per worker per collector batch
+    chunk_steps: int = 64
+    #: torch threads per collector worker
+    threads: int = 1
+    #: save per-step arrays (attention, Cs, commands, turner tip...) of the first N trials of each condition
+    arrays_per_condition: int = 2
+    #: head-camera frames kept for the video (the first N episodes); 0 with video=false
+    video_episodes: int = 1
+    video_fps: float = 10.0
+    #: a collect dataset to take demo turner-tip trajectories from (figure); null: none
+    demo_dataset: Optional[str] = None
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
 
 @dataclass
 class ReportConfig:
+    """``report``: aggregate train/evaluate runs (multirun dirs or run dirs) into tables and figures."""
+
     path: Optional[str] = None
     figures: bool = True
+    #: evaluate train runs that have a checkpoint but no evaluation (with the ``eval`` node's settings)
+    evaluate: bool = True
+    #: where the report goes (default: <report run dir>)
+    out: Optional[str] = None
 
 
 @dataclass

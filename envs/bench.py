@@ -25,18 +25,23 @@ def _stats(xs) -> dict:
 
 
 class CirclePolicy:
-    """A simple moving policy: leave home, circle the turner tip through the egg, come back home.
+    """A simple moving policy: leave home, circle the turner tip through the egg on a radius that breathes
+    between ``radius - sweep`` and ``radius + sweep``, come back home after ``stir_steps`` or, with
+    ``until_cooked``, once no raw egg is left.
 
     Tip targets are converted to joint targets with :func:`envs.ik.solve`; every command moves the tip at
     most ``max_tip_step`` metres so the servos stay under the safety torque."""
 
-    def __init__(self, env, stir_steps: int = 200, radius: float = 0.07, period: int = 40,
-                 depth: float = 0.012, max_tip_step: float = 0.02, seed: int = 0):
+    def __init__(self, env, stir_steps: int = 200, radius: float = 0.06, period: int = 30,
+                 depth: float = 0.012, max_tip_step: float = 0.02, seed: int = 0, sweep: float = 0.03,
+                 sweep_period: int = 97, until_cooked: bool = False):
         from envs import ik
 
         self.env, self.ik = env, ik
         self.stir_steps, self.radius, self.period, self.depth = stir_steps, radius, period, depth
         self.max_tip_step = max_tip_step
+        self.sweep, self.sweep_period, self.until_cooked = sweep, sweep_period, until_cooked
+        self.stop = False
         self.rng = np.random.default_rng(seed)
         self.reset()
 
@@ -51,9 +56,12 @@ class CirclePolicy:
         p = self.env.physics
         c = p.pan_centre()
         above = p.pan_rim_height() + 0.03
-        if self.t < self.stir_steps:
+        if self.until_cooked and self.t > 20 and not p.raw_mask().any():
+            self.stop = True
+        if self.t < self.stir_steps and not self.stop:
             ph = 2 * np.pi * self.t / self.period
-            stir = c + np.array([self.radius * np.cos(ph), self.radius * np.sin(ph), self.depth])
+            rad = self.radius + self.sweep * np.sin(2 * np.pi * self.t / self.sweep_period)
+            stir = c + np.array([rad * np.cos(ph), rad * np.sin(ph), self.depth])
             first = c + np.array([self.radius, 0.0, above - c[2]])
             if np.linalg.norm(self.tip[:2] - stir[:2]) > 0.03 and self.tip[2] > above - 0.01:
                 return first if np.linalg.norm(self.tip[:2] - first[:2]) > 0.01 else stir
@@ -71,7 +79,7 @@ class CirclePolicy:
         n = np.linalg.norm(d)
         if n > self.max_tip_step:
             tgt = self.tip + d * (self.max_tip_step / n)
-        if self.t >= self.stir_steps and np.linalg.norm(tgt - self.home_tip) < 1e-3:
+        if (self.t >= self.stir_steps or self.stop) and np.linalg.norm(tgt - self.home_tip) < 1e-3:
             q = np.asarray(self.env.home_qpos, float)
         else:
             q = self.ik.solve(self.env.physics, tgt, None, self.q)
@@ -83,8 +91,9 @@ class CirclePolicy:
 
 def sim_episode_benchmark(n_steps: int | None = None, ingredient: str = "plain", heat: float = 190,
                           seed: int = 0, **overrides) -> dict:
-    """Run one default episode (both images rendered every step) with :class:`CirclePolicy`; wall time,
-    per-step and per-render latency.  ``n_steps`` caps the episode (default: until it ends)."""
+    """Run one default episode (both images rendered every step) with :class:`CirclePolicy` (stirs until no
+    raw egg is left, then returns home); wall time, per-step and per-render latency.  ``n_steps`` instead
+    stirs for ``n_steps - 30`` steps and caps the episode there."""
     import torch
 
     torch.set_num_threads(1)
@@ -96,7 +105,7 @@ def sim_episode_benchmark(n_steps: int | None = None, ingredient: str = "plain",
     build_s = time.perf_counter() - t_build
     cfg = env.config
     stir = cfg.time_limit_steps - 40 if n_steps is None else max(1, n_steps - 30)
-    pol = CirclePolicy(env, stir_steps=stir)
+    pol = CirclePolicy(env, stir_steps=stir, until_cooked=n_steps is None)
     step_t, render_t, policy_t = [], [], []
     p = env.physics
     orig_render = p.render_views
@@ -157,17 +166,20 @@ def solver_comparison(n_particles: int = 120, sim_seconds: float = 2.0, settings
 
     from envs import make_egg_env
 
-    settings = settings or [
-        dict(solver="CG", cone="elliptic", iterations=10, ls_iterations=5),
-        dict(solver="CG", cone="elliptic", iterations=30, ls_iterations=10),
-        dict(solver="CG", cone="pyramidal", iterations=10, ls_iterations=5),
-        dict(solver="Newton", cone="elliptic", iterations=10, ls_iterations=5),
-        dict(solver="PGS", cone="elliptic", iterations=10, ls_iterations=5),
-        dict(solver="CG", cone="elliptic", iterations=10, ls_iterations=5, particle_condim=1),
-        dict(solver="CG", cone="elliptic", iterations=10, ls_iterations=5, timestep=0.01),
-        dict(solver="CG", cone="elliptic", iterations=10, ls_iterations=5, joint="free"),
-        dict(solver="Newton", cone="elliptic", iterations=10, ls_iterations=5, joint="free"),
+    base = dict(solver="CG", cone="elliptic", iterations=10, ls_iterations=5, timestep=0.005, particle_condim=3)
+    variants = [
+        {},
+        dict(iterations=30, ls_iterations=10),
+        dict(cone="pyramidal"),
+        dict(solver="Newton"),
+        dict(solver="PGS"),
+        dict(particle_condim=1),
+        dict(timestep=0.01),
+        dict(timestep=0.01, particle_condim=1),
+        dict(joint="free"),
+        dict(joint="free", solver="Newton"),
     ]
+    settings = settings or [{**base, **v} for v in variants]
     rows = []
     for s in settings:
         s = dict(s)
@@ -225,8 +237,8 @@ def main(argv=None) -> int:
         print("| solver | cone | iters | condim | joint | timestep | steps/s | x realtime | ncon | stable |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r['solver']} | {r['cone']} | {r['iterations']} | {r.get('particle_condim', 3)} | {r['joint']} "
-                  f"| {r.get('timestep', 0.005)} | {r['steps_per_s']:.0f} | {r['sim_x_realtime']:.2f} | {r['ncon']} "
+            print(f"| {r['solver']} | {r['cone']} | {r['iterations']} | {r['particle_condim']} | {r['joint']} "
+                  f"| {r['timestep']} | {r['steps_per_s']:.0f} | {r['sim_x_realtime']:.2f} | {r['ncon']} "
                   f"| {r['stable']} |")
         return 0
     n = None

@@ -48,13 +48,13 @@ class EnvConfig:
     """Uniform per-joint noise of the initial arm pose (per-episode randomness)."""
 
     # --- physics -----------------------------------------------------------------------------------
-    timestep: float = 0.005
+    timestep: float = 0.01
     solver: str = "CG"
     cone: str = "elliptic"
     iterations: int = 10
     ls_iterations: int = 5
     particle_condim: int = 3
-    bond_check_every: int = 4
+    bond_check_every: int = 2
     """Physics steps between bond-force checks (bonds break within a control step)."""
 
     # --- scene geometry ----------------------------------------------------------------------------
@@ -140,10 +140,15 @@ class EnvConfig:
     """Number of connect constraints declared (0: n_particles + pieces, a spanning forest needs < N)."""
     bond_touch_tol: float = 0.15
     """Particles closer than (r1 + r2) * (1 + tol) count as touching."""
-    bond_break_force_set: float = 1.0
-    """Bond breaking force (N) of setting (sticky) egg."""
-    bond_break_force_cooked: float = 0.25
-    """Bond breaking force (N) of cooked (fragile) egg."""
+    bond_break_strain_set: float = 0.6
+    """A setting (sticky, stretchy) bond breaks when its stretch (constraint violation) exceeds this many
+    particle radii."""
+    bond_break_strain_cooked: float = 0.3
+    """A bond between two cooked (firm, fragile) particles breaks above this stretch (particle radii)."""
+    blade_cuts_cooked: bool = True
+    """Cooked bonds whose centre line the turner blade crosses break (the blade cuts through)."""
+    blade_cut_margin: float = 0.002
+    """Extra half-thickness (m) of the blade slab for the cut test."""
     bond_solref: tuple = (0.02, 1.0)
     bond_cooldown_steps: int = 3
     """Control steps during which a particle whose bond broke cannot bond again."""

@@ -54,26 +54,26 @@
       {{PAN_GEOMS}}
     </body>
 
-    <body name="shoulder" pos="{{SHOULDER_POS}}" childclass="arm">
+    <body name="shoulder" pos="{{SHOULDER_POS}}" childclass="arm" gravcomp="1">
       <geom name="shoulder_geom" type="sphere" size="0.05" rgba="0.7 0.7 0.75 1"/>
       <joint name="shoulder_yaw" axis="0 0 1" range="-1.6 1.6" {{DAMP_shoulder_yaw}}/>
       <joint name="shoulder_pitch" axis="0 1 0" range="-0.8 1.7" {{DAMP_shoulder_pitch}}/>
-      <body name="upper_arm">
+      <body name="upper_arm" gravcomp="1">
         <inertial pos="0.14 0 0" mass="0.9" diaginertia="0.008 0.008 0.001"/>
         <joint name="upper_arm_roll" axis="1 0 0" range="-2.0 2.0" {{DAMP_upper_arm_roll}}/>
         <geom name="upper_arm_geom" fromto="0 0 0 0.28 0 0" size="0.042"/>
-        <body name="forearm" pos="0.28 0 0">
+        <body name="forearm" pos="0.28 0 0" gravcomp="1">
           <inertial pos="0.12 0 0" mass="0.6" diaginertia="0.004 0.004 0.0006"/>
           <joint name="elbow" axis="0 1 0" range="-0.2 2.6" {{DAMP_elbow}}/>
           <geom name="forearm_geom" fromto="0 0 0 0.26 0 0" size="0.035"/>
-          <body name="wrist1" pos="0.26 0 0">
+          <body name="wrist1" pos="0.26 0 0" gravcomp="1">
             <inertial pos="0 0 0" mass="0.1" diaginertia="0.0001 0.0001 0.0001"/>
             <joint name="forearm_roll" axis="1 0 0" range="-2.2 2.2" {{DAMP_forearm_roll}}/>
-            <body name="wrist2">
+            <body name="wrist2" gravcomp="1">
               <inertial pos="0 0 0" mass="0.1" diaginertia="0.0001 0.0001 0.0001"/>
               <joint name="wrist_pitch" axis="0 1 0" range="-1.7 1.7" {{DAMP_wrist_pitch}}/>
               <geom name="wrist_geom" type="sphere" size="0.032" rgba="0.7 0.7 0.75 1"/>
-              <body name="hand">
+              <body name="hand" gravcomp="1">
                 <inertial pos="0.08 0 -0.005" mass="0.35" diaginertia="0.0006 0.0008 0.0006"/>
                 <joint name="wrist_yaw" axis="0 0 1" range="-1.3 1.3" {{DAMP_wrist_yaw}}/>
                 <geom name="palm" type="box" size="0.045 0.03 0.022" pos="0.05 0 0" rgba="0.3 0.3 0.33 1"/>
@@ -86,7 +86,7 @@
                 <geom name="turner_handle" class="turner" size="0.09 0.011 0.005" pos="0.14 0 -0.012"/>
                 <geom name="turner_blade" class="turner" size="0.042 0.036 0.0015" pos="0.2664 0 -0.033"
                       euler="0 0.5236 0"/>
-                <site name="turner_tip" pos="0.3027 0 -0.054" size="0.004" rgba="1 0 0 0"/>
+                <site name="turner_tip" pos="0.3027 0 -0.054" euler="0 0.5236 0" size="0.004" rgba="1 0 0 0"/>
                 <site name="turner_blade_centre" pos="0.2664 0 -0.033" euler="0 0.5236 0" size="0.004" rgba="1 0 0 0"/>
               </body>
             </body>

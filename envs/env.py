@@ -62,6 +62,8 @@ class EggStirEnv(EnvBase):
             shape=(7,), dtype=torch.float32, device=device,
         )
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32, device=device)
+        flag = lambda: Categorical(2, shape=(1,), dtype=torch.bool, device=device)  # noqa: E731
+        self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=())
 
     # ------------------------------------------------------------------ helpers
     def _obs_td(self, obs: dict, success: bool = False) -> TensorDict:
@@ -163,6 +165,12 @@ def make_egg_env(ingredient: str = "plain", heat: float = 190, seed: int = 0, **
         cfg = make_config(ingredient, heat, **overrides)
     else:
         if not isinstance(cfg, EnvConfig):
-            cfg = EnvConfig(**dict(cfg))
+            if hasattr(cfg, "_metadata"):  # an OmegaConf node (Hydra's ``env`` config)
+                from omegaconf import OmegaConf
+
+                cfg = OmegaConf.to_object(cfg) if OmegaConf.get_type(cfg) is EnvConfig else \
+                    EnvConfig(**OmegaConf.to_container(cfg, resolve=True))
+            else:
+                cfg = EnvConfig(**dict(cfg))
         cfg = cfg.replace(ingredient=ingredient, heat=float(heat), **overrides)
     return EggStirEnv(cfg, seed=seed)

@@ -69,8 +69,9 @@ def solve(physics, target_tip_pos, target_tip_orientation=None, q_init=None, *, 
     cur_q = np.zeros(4)
     err_r = np.zeros(3)
     pos_err = rot_err = np.inf
-    it = 0
-    for it in range(1, iters + 1):
+    n_iter = 0
+    for _ in range(iters):
+        n_iter += 1
         d.qpos[physics.arm_qadr] = q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
@@ -100,5 +101,5 @@ def solve(physics, target_tip_pos, target_tip_orientation=None, q_init=None, *, 
             dq *= max_step / nrm
         q = np.clip(q + dq, lo, hi)
     if return_info:
-        return q, {"pos_err": pos_err, "rot_err": rot_err, "iters": it}
+        return q, {"pos_err": pos_err, "rot_err": rot_err, "iters": n_iter}
     return q

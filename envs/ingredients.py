@@ -70,8 +70,8 @@ INGREDIENTS: dict[str, Ingredient] = {
         bond_factor=2.0, cooked_bonds=True, bond_solref_scale=2.0, sticky_shift=-0.05,
     ),
     "minced_meat": Ingredient(
-        "minced_meat", n_pieces=16, piece_shape="sphere", piece_size=(0.007,), piece_mass=0.002,
-        piece_rgb=(0.45, 0.25, 0.18), piece_solref=(0.015, 1.0), piece_friction=0.7,
+        "minced_meat", n_pieces=24, piece_shape="sphere", piece_size=(0.007,), piece_mass=0.002,
+        piece_rgb=(0.58, 0.34, 0.24), piece_solref=(0.015, 1.0), piece_friction=0.7,
     ),
     "spinach": Ingredient(
         "spinach", n_pieces=12, piece_shape="box", piece_size=(0.013, 0.010, 0.002), piece_mass=0.0008,

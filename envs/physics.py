@@ -91,6 +91,8 @@ class EggPhysics(dm_mujoco.Physics):
         # bond bookkeeping (python side mirrors data.eq_active)
         self.bond_pairs = np.full((m.neq, 2), -1, dtype=np.int64)
         self.bond_threshold = np.zeros(m.neq)
+        self.bond_cuttable = np.zeros(m.neq, dtype=bool)
+        self.bond_stretch = np.zeros(m.neq)
         self.egg: EggState | None = None
         self.monitor = _StepMonitor()
         self._trim_box = None
@@ -105,6 +107,8 @@ class EggPhysics(dm_mujoco.Physics):
         self.data.eq_active[:] = 0
         self.bond_pairs[:] = -1
         self.bond_threshold[:] = 0.0
+        self.bond_cuttable[:] = False
+        self.bond_stretch[:] = 0.0
         self.monitor = _StepMonitor()
 
     # ------------------------------------------------------------------ stepping
@@ -122,22 +126,28 @@ class EggPhysics(dm_mujoco.Physics):
                 mujoco.mj_step(m, d, k)
                 done += k
                 self._break_bonds()
-                over = np.abs(self.data.actuator_force) > self.torque_limit
-                mon.observe(over, self.tactile_instant(), np.abs(self.data.actuator_force), self.cfg)
+                tq = np.abs(self.data.actuator_force)
+                mon.observe(tq > self.torque_limit, self.tactile_instant(), tq, self.cfg)
             mujoco.mj_forward(m, d)
 
     def _break_bonds(self) -> None:
-        """Deactivate bonds whose constraint force exceeds their breaking threshold (``data.efc_force``)."""
+        """Deactivate overloaded bonds.  A bond's stretch is its constraint violation (the connect rows'
+        ``data.efc_pos``; with the bond's ``solref`` the weld force is proportional to it); it breaks above
+        ``bond_threshold`` (m, set from the particles' phase).  Cooked bonds also break where the turner
+        blade crosses the line between the two particle centres (``cfg.blade_cuts_cooked``)."""
         d = self.data
         if not d.eq_active.any() or d.nefc == 0:
             return
         eq_rows = d.efc_type == _EQ
         if not eq_rows.any():
             return
-        ids = d.efc_id[eq_rows]
-        f2 = np.zeros(self.model.neq)
-        np.add.at(f2, ids, d.efc_force[eq_rows] ** 2)
-        broken = np.flatnonzero((np.sqrt(f2) > self.bond_threshold) & (d.eq_active > 0))
+        v2 = np.bincount(d.efc_id[eq_rows], weights=d.efc_pos[eq_rows] ** 2, minlength=self.model.neq)
+        active = d.eq_active > 0
+        self.bond_stretch = np.sqrt(v2)
+        broken = (self.bond_stretch > self.bond_threshold) & active
+        if self.cfg.blade_cuts_cooked:
+            broken |= self._blade_cuts() & active & self.bond_cuttable
+        broken = np.flatnonzero(broken)
         if broken.size:
             d.eq_active[broken] = 0
             pairs = self.bond_pairs[broken]
@@ -145,6 +155,35 @@ class EggPhysics(dm_mujoco.Physics):
             if self.egg is not None:
                 self.egg.cooldown[pairs.ravel()] = self.cfg.bond_cooldown_steps
             self.monitor.bonds_broken += broken.size
+
+    def _blade_cuts(self) -> np.ndarray:
+        """[neq] bool: the blade slab intersects the segment between the bonded particle centres."""
+        d = self.data
+        out = np.zeros(self.model.neq, dtype=bool)
+        act = np.flatnonzero(d.eq_active > 0)
+        if act.size == 0:
+            return out
+        g = self.turner_geoms[1]
+        c = d.geom_xpos[g]
+        R = d.geom_xmat[g].reshape(3, 3)
+        h = self.model.geom_size[g].copy()
+        h[2] += self.cfg.blade_cut_margin
+        pr = self.bond_pairs[act]
+        pos = d.xpos[self.body_ids]
+        a = (pos[pr[:, 0]] - c) @ R
+        b = (pos[pr[:, 1]] - c) @ R
+        near = np.minimum(np.abs(a[:, 2]), np.abs(b[:, 2])) < h[2] + 2 * self.cfg.particle_radius
+        if not near.any():
+            return out
+        dz = a[:, 2] - b[:, 2]
+        t = np.where(np.abs(dz) > 1e-9, a[:, 2] / np.where(np.abs(dz) > 1e-9, dz, 1.0), 0.5)
+        crosses = (t >= 0) & (t <= 1) & (np.sign(a[:, 2]) != np.sign(b[:, 2]))
+        inside = (np.abs(a[:, 2]) <= h[2]) | (np.abs(b[:, 2]) <= h[2])
+        t = np.clip(t, 0, 1)
+        pt = a + t[:, None] * (b - a)
+        within = (np.abs(pt[:, 0]) <= h[0]) & (np.abs(pt[:, 1]) <= h[1])
+        out[act] = near & (crosses | inside) & within
+        return out
 
     # ------------------------------------------------------------------ arm accessors
     def arm_qpos(self) -> np.ndarray:
@@ -157,8 +196,10 @@ class EggPhysics(dm_mujoco.Physics):
         return self.arm_qpos()
 
     def joint_torques(self) -> np.ndarray:
-        """Actuator (servo) torques of the 7 joints, N m — what the robot's joint torque sensors read."""
-        return self.data.actuator_force.copy()
+        """Joint torques of the 7 joints (N m) as the robot's torque sensors read them: the servo torque
+        plus the gravity-compensation torque (the arm bodies use MuJoCo's ``gravcomp``, so the servo only
+        fights contacts and inertia, like an impedance controller with gravity compensation)."""
+        return self.data.actuator_force + self.data.qfrc_gravcomp[self.arm_dofs]
 
     def joint_range(self) -> np.ndarray:
         """[7, 2] joint limits (rad)."""
@@ -248,6 +289,12 @@ class EggPhysics(dm_mujoco.Physics):
         gap = pos[:, 2] - self.half_height - self.cfg.pan_floor_z
         return (gap < 0.3 * self.cfg.particle_radius) & self.in_pan()
 
+    def phase(self) -> np.ndarray:
+        """[N] int: 0 raw (runs), 1 setting (sticky), 2 cooked (firm, fragile); pieces report 2."""
+        d, cfg = self.egg.doneness, self.cfg
+        lo = cfg.sticky_doneness + self.ing.sticky_shift
+        return np.where(d < lo, 0, np.where(d < cfg.cooked_doneness, 1, 2))
+
     def raw_mask(self) -> np.ndarray:
         """Egg particles in the pan not yet cooked (doneness below ``cfg.cooked_doneness``)."""
         return self.is_egg & self.in_pan() & (self.egg.doneness < self.cfg.cooked_doneness)
@@ -315,8 +362,9 @@ class EggPhysics(dm_mujoco.Physics):
         bl = self.blocks()
         return float(bl[0].length_cm) if bl else 0.0
 
-    def add_bond(self, i: int, j: int, threshold: float) -> bool:
-        """Bond particles i and j at their current relative position (a free pool constraint)."""
+    def add_bond(self, i: int, j: int, threshold: float, cuttable: bool = False) -> bool:
+        """Bond particles i and j at their current relative position (a free pool constraint); it breaks
+        when stretched by more than ``threshold`` metres (or, if ``cuttable``, when the blade crosses it)."""
         free = np.flatnonzero(self.data.eq_active == 0)
         if free.size == 0:
             return False
@@ -331,6 +379,7 @@ class EggPhysics(dm_mujoco.Physics):
         self.data.eq_active[k] = 1
         self.bond_pairs[k] = (i, j)
         self.bond_threshold[k] = threshold
+        self.bond_cuttable[k] = cuttable
         return True
 
     # ------------------------------------------------------------------ tactile

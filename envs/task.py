@@ -13,8 +13,9 @@ seconds:
   (stirred, flipped) removes ``dwell_relief`` of it, lying off the floor lets it decay; burn grows at
   ``burn_rate * max(0, exposure - burn_exposure)`` and a particle with burn >= 1 is burnt;
 * bonds: touching particles where one is setting (sticky) and the other is not raw bond (a connect
-  constraint, spanning forest per block); the bond breaks when its constraint force exceeds
-  ``bond_break_force_set`` (setting) or ``bond_break_force_cooked`` (both cooked: fragile);
+  constraint, spanning forest per block); a bond breaks when stretched beyond ``bond_break_strain_set``
+  (setting: stretchy) or ``bond_break_strain_cooked`` (both cooked: fragile) particle radii, and a cooked
+  bond also breaks where the turner blade crosses it (the turner cuts firm egg);
 * look and feel follow the phase: colour (translucent yellow -> pale yellow -> brown -> black), friction
   and damping of the particle joints (raw egg runs).
 
@@ -212,17 +213,18 @@ class EggTask(base.Task):
         self._touch, self._pos = touch, pos
 
     def _bond_threshold(self, physics, i, j):
+        """(stretch limit in m, cuttable by the blade) of a bond between particles i and j."""
         cfg, d = self.cfg, physics.egg.doneness
         cooked = min(d[i], d[j]) >= cfg.cooked_doneness
-        f = cfg.bond_break_force_cooked if cooked else cfg.bond_break_force_set
-        return f * self.ing.bond_factor
+        s = cfg.bond_break_strain_cooked if cooked else cfg.bond_break_strain_set
+        return s * self.ing.bond_factor * cfg.particle_radius, bool(cooked)
 
     def _bonds(self, physics: EggPhysics):
         cfg, egg = self.cfg, physics.egg
         act = np.flatnonzero(physics.data.eq_active > 0)
         for k in act:  # thresholds follow the doneness (setting -> cooked: fragile)
             i, j = physics.bond_pairs[k]
-            physics.bond_threshold[k] = self._bond_threshold(physics, i, j)
+            physics.bond_threshold[k], physics.bond_cuttable[k] = self._bond_threshold(physics, i, j)
         d = egg.doneness
         lo = cfg.sticky_doneness + self.ing.sticky_shift
         inp = ~egg.pushed_out
@@ -251,7 +253,7 @@ class EggTask(base.Task):
             ri, rj = find(int(labels[i])), find(int(labels[j]))
             if ri == rj:
                 continue
-            if not physics.add_bond(i, j, self._bond_threshold(physics, i, j)):
+            if not physics.add_bond(i, j, *self._bond_threshold(physics, i, j)):
                 break
             parent[max(ri, rj)] = min(ri, rj)
 

@@ -151,3 +151,14 @@ def test_checkpoint_round_trip(tmp_path):
     td = TensorDict({("observation", "joint_angle"): torch.rand(7), ("observation", "joint_torque"): torch.randn(7),
                      ("observation", "tactile"): torch.rand(4), "is_init": torch.ones(1, dtype=torch.bool)}, [])
     torch.testing.assert_close(policy(td.clone())["action"], make_policy(cfg, norm, model)(td.clone())["action"])
+
+
+def test_normalisation_matches_normalizer_including_constant_dims():
+    norm = Normalizer({"motor": (torch.tensor([-3.0, 0.5, 1.0, 0, 0, 0, 0]), torch.tensor([-2.9, 0.5, 2.0, 1, 1, 1, 1]))}, DEFAULT_RANGES)
+    from egg_agent.modules.policy import MotorAction, NormalizeSensors
+
+    x = torch.tensor([[-2.95, 0.5, 1.7, 0.2, 0.3, 0.4, 0.9]])
+    td = NormalizeSensors(norm, ["motor"])(TensorDict({("observation", "joint_angle"): x}, [1]))
+    torch.testing.assert_close(td["normalized", "motor"], norm.normalize("motor", x), atol=2e-6, rtol=0)
+    y = torch.rand(1, 7) * 1.8 - 0.9
+    torch.testing.assert_close(MotorAction(norm, [("motor", 0, 7)])(y), norm.denormalize("motor", y), atol=2e-6, rtol=0)

@@ -82,28 +82,30 @@ def assemble_io(td, layout: Layout, sources: Mapping[str, tuple] | None = None) 
     return torch.cat(parts, -1)
 
 
-def masked_modality_mse(
-    pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor, layout: Layout
-) -> dict[str, torch.Tensor]:
+def modality_means(per_dim_sse: torch.Tensor, n_steps, layout: Layout) -> dict[str, torch.Tensor]:
+    """Per-dimension sums of squared errors [D] over ``n_steps`` valid steps -> mean squared errors
+    ``{"total", <modality>..., "image"?}`` (the "image" group is both views together)."""
+    n = torch.as_tensor(n_steps, dtype=per_dim_sse.dtype, device=per_dim_sse.device).clamp_min(1.0)
+    out = {"total": per_dim_sse.sum() / (n * per_dim_sse.shape[-1])}
+    groups: dict[str, list] = {}
+    for m, a, b in layout:
+        s = per_dim_sse[a:b].sum()
+        out[m] = s / (n * (b - a))
+        g = groups.setdefault(modality_group(m), [0.0, 0])
+        g[0], g[1] = g[0] + s, g[1] + (b - a)
+    for g, (s, d) in groups.items():
+        if g not in out:
+            out[g] = s / (n * d)
+    return out
+
+
+def masked_modality_mse(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor, layout: Layout) -> dict[str, torch.Tensor]:
     """Mean squared error over the valid steps, in total and per modality / group.
 
     ``pred``/``target`` are [..., D]; ``valid`` is a bool [...] mask. Returns ``{"total": ...,
-    <modality>: ..., "image": ...}`` (the "image" group is both views together, present when any image
-    modality is). Each entry is the mean over its valid elements (NaN-free: 0 when nothing is valid).
+    <modality>: ..., "image": ...}`` (see :func:`modality_means`); each entry is the mean over its valid
+    elements (0 when nothing is valid).
     """
-    w = valid.to(pred.dtype).unsqueeze(-1)
-    sq = (pred - target).pow(2) * w
-    n_steps = w.sum().clamp_min(1.0)
-    out = {"total": sq.sum() / (n_steps * pred.shape[-1])}
-    per_group: dict[str, list] = {}
-    for m, a, b in layout:
-        s = sq[..., a:b].sum()
-        out[m] = s / (n_steps * (b - a))
-        g = modality_group(m)
-        per_group.setdefault(g, [0.0, 0])
-        per_group[g][0] = per_group[g][0] + s
-        per_group[g][1] += b - a
-    for g, (s, d) in per_group.items():
-        if g not in out:
-            out[g] = s / (n_steps * d)
-    return out
+    diff = (pred - target) * valid.to(pred.dtype).unsqueeze(-1)
+    per_dim = diff.pow(2).reshape(-1, diff.shape[-1]).sum(0)
+    return modality_means(per_dim, valid.sum(), layout)

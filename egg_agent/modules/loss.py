@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from egg_agent.modules.io import masked_modality_mse
+from egg_agent.modules.io import modality_means
 from egg_agent.modules.mtrnn import MTRNN, MTRNNCell, plain_sequence
 
 
@@ -51,11 +51,37 @@ def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, imp
         detached 0-d tensors ``{"total", <modality>..., "image"?}``.
     """
     cell = _cell(mtrnn)
-    if mask is None:
-        mask = torch.ones(t_seq.shape[:2], dtype=torch.bool, device=t_seq.device)
-    mask = mask.reshape(t_seq.shape[:2]).to(torch.bool)
+    valid = None
+    if mask is not None:
+        mask = mask.reshape(t_seq.shape[:2]).to(torch.bool)
+        valid = mask[:, 1:] & mask[:, :-1]
+        n_valid = valid.sum()
+        if bool(valid.all()):
+            valid = None
+    if valid is None:
+        n_valid = (t_seq.shape[1] - 1) * t_seq.shape[0]
     y = mtrnn_predict(cell, t_seq, impl)
-    valid = mask[:, 1:] & mask[:, :-1]
-    per = masked_modality_mse(y[:, :-1], t_seq[:, 1:], valid, cell.layout)
-    loss = per["total"]
-    return loss, {k: v.detach() for k, v in per.items()}
+    per_dim = _NextStepSSE.apply(y, t_seq, valid)
+    per = modality_means(per_dim, n_valid, cell.layout)
+    return per["total"], {k: v.detach() for k, v in per.items()}
+
+
+class _NextStepSSE(torch.autograd.Function):
+    """Per-IO-dimension sum over valid steps of (y_IO[t-1] - T[t])^2 (Eq. 11), with a one-pass backward."""
+
+    @staticmethod
+    def forward(ctx, y, t_seq, valid):
+        diff = y[:, :-1] - t_seq[:, 1:]
+        if valid is not None:
+            diff.mul_(valid.unsqueeze(-1).to(diff.dtype))
+        ctx.save_for_backward(diff)
+        ctx.y_shape = y.shape
+        return diff.reshape(-1, diff.shape[-1]).pow(2).sum(0)
+
+    @staticmethod
+    def backward(ctx, g):
+        (diff,) = ctx.saved_tensors
+        gy = diff.new_empty(ctx.y_shape)
+        gy[:, -1].zero_()
+        torch.mul(diff, 2.0 * g, out=gy[:, :-1])
+        return gy, None, None

@@ -29,181 +29,283 @@ import torch
 C_SOURCE = r"""
 #include <stdint.h>
 #include <string.h>
+#if defined(__SSE__)
+#include <xmmintrin.h>
+/* flush denormals to zero inside the kernels (decaying BPTT gradients otherwise hit the slow path) */
+#define FTZ_BEGIN unsigned int csr_saved = _mm_getcsr(); _mm_setcsr(csr_saved | 0x8040);
+#define FTZ_END _mm_setcsr(csr_saved);
+#else
+#define FTZ_BEGIN
+#define FTZ_END
+#endif
 
-static inline float f_exp(float x) {
-    /* Cephes expf, branch-free: e^x = 2^n * e^r, |r| <= ln2/2 */
-    x = x > 88.0f ? 88.0f : x;
-    x = x < -87.0f ? -87.0f : x;
-    float v = x * 1.44269504088896341f + 0.5f;
-    int32_t n = (int32_t)v;                 /* truncation; floor for negative v below */
-    n -= (int32_t)(v < (float)n);
-    float fx = (float)n;
-    float r = x - fx * 0.693359375f;
+/* Batch-in-lanes layout: LB = 16 episode rows are processed together in one vector (GCC/Clang vector
+   extensions: one AVX-512 register, two AVX2 or four SSE/NEON registers). A quantity of N dims is
+   stored as vf[N] (dim-major, lane = episode row), so matrix-vector products are broadcast-FMAs into
+   register accumulators and the softmax over the IO dims needs no horizontal reductions. */
+#define LB 16
+typedef float vf __attribute__((vector_size(4 * LB)));
+typedef int32_t vi __attribute__((vector_size(4 * LB)));
+
+static inline vf sel(vi m, vf a, vf b) { return (vf)(((vi)a & m) | ((vi)b & ~m)); }  /* m ? a : b */
+
+static inline vf v_exp(vf x) {
+    /* Cephes expf: e^x = 2^n * e^r, |r| <= ln2/2, degree-6 polynomial */
+    const vf hi = x - x + 88.0f, lo = x - x - 87.0f;
+    x = sel(x > hi, hi, x);
+    x = sel(x < lo, lo, x);
+    vf v = x * 1.44269504088896341f + 0.5f;
+    vi n = __builtin_convertvector(v, vi);           /* truncation ... */
+    n = n + (vi)(v < __builtin_convertvector(n, vf)); /* ... -> floor (mask is -1) */
+    vf fx = __builtin_convertvector(n, vf);
+    vf r = x - fx * 0.693359375f;
     r = r + fx * 2.12194440e-4f;
-    float z = r * r;
-    float y = ((((1.9875691500E-4f * r + 1.3981999507E-3f) * r + 8.3334519073E-3f) * r
-                + 4.1665795894E-2f) * r + 1.6666665459E-1f) * r + 5.0000001201E-1f;
+    vf z = r * r;
+    vf y = ((((1.9875691500E-4f * r + 1.3981999507E-3f) * r + 8.3334519073E-3f) * r
+             + 4.1665795894E-2f) * r + 1.6666665459E-1f) * r + 5.0000001201E-1f;
     y = y * z + r + 1.0f;
-    union { int32_t i; float f; } p;
-    p.i = (n + 127) << 23;
-    return y * p.f;
+    return y * (vf)((n + 127) << 23);
 }
 
-static inline float f_tanh(float x) {
-    /* Cephes tanhf: odd polynomial for |x| < 0.625, 1 - 2 / (e^{2|x|} + 1) otherwise */
-    float ax = x < 0.0f ? -x : x;
-    float z = x * x;
-    float small = ((((-5.70498872745E-3f * z + 2.06390887954E-2f) * z - 5.37397155531E-2f) * z
-                    + 1.33314422036E-1f) * z - 3.33332819422E-1f) * z * x + x;
-    float big = 1.0f - 2.0f / (f_exp(2.0f * ax) + 1.0f);
-    big = x < 0.0f ? -big : big;
-    return ax < 0.625f ? small : big;
+static inline vf v_tanh(vf x) {
+    /* Cephes tanhf: odd polynomial for |x| < 0.625, else 1 - 2 / (e^{2|x|} + 1) with the sign of x */
+    const vi absmask = (vi){0} + 0x7fffffff;
+    vf ax = (vf)((vi)x & absmask);
+    vf z = x * x;
+    vf small = ((((-5.70498872745E-3f * z + 2.06390887954E-2f) * z - 5.37397155531E-2f) * z
+                 + 1.33314422036E-1f) * z - 3.33332819422E-1f) * z * x + x;
+    vf big = 1.0f - 2.0f / (v_exp(ax + ax) + 1.0f);
+    big = (vf)((vi)big | ((vi)x & ~absmask));
+    return sel(ax < 0.625f, small, big);
 }
 
-static inline float f_sigmoid(float x) { return 1.0f / (1.0f + f_exp(-x)); }
+static inline vf v_sigmoid(vf x) { return 1.0f / (1.0f + v_exp(-x)); }
 
-static void vtanh(float *restrict y, const float *restrict x, int n) {
-    for (int i = 0; i < n; i++) y[i] = f_tanh(x[i]);
+/* y[j] (+)= bias[j] + sum_k W[j][k] x[k]   for j < N; W row-major with row stride ldw */
+static void mv(vf *restrict y, const float *restrict W, int ldw, const float *restrict bias,
+               const vf *restrict x, int N, int K, int add) {
+    int j = 0;
+    for (; j + 4 <= N; j += 4) {  /* four outputs at a time: each x[k] load feeds four FMAs */
+        const float *w0 = W + (long)j * ldw, *w1 = w0 + ldw, *w2 = w1 + ldw, *w3 = w2 + ldw;
+        vf a0 = (vf){0}, a1 = (vf){0}, a2 = (vf){0}, a3 = (vf){0};
+        if (add) { a0 = y[j]; a1 = y[j + 1]; a2 = y[j + 2]; a3 = y[j + 3]; }
+        if (bias) { a0 += bias[j]; a1 += bias[j + 1]; a2 += bias[j + 2]; a3 += bias[j + 3]; }
+        for (int k = 0; k < K; k++) {
+            const vf xk = x[k];
+            a0 += w0[k] * xk; a1 += w1[k] * xk; a2 += w2[k] * xk; a3 += w3[k] * xk;
+        }
+        y[j] = a0; y[j + 1] = a1; y[j + 2] = a2; y[j + 3] = a3;
+    }
+    for (; j < N; j++) {
+        const float *w0 = W + (long)j * ldw;
+        vf a0 = add ? y[j] : (vf){0};
+        if (bias) a0 += bias[j];
+        for (int k = 0; k < K; k++) a0 += w0[k] * x[k];
+        y[j] = a0;
+    }
 }
 
-/* y[0:n] += a * w[0:n] */
-static inline void axpy(float *restrict y, float a, const float *restrict w, int n) {
-    for (int j = 0; j < n; j++) y[j] += a * w[j];
+/* rows (b, t) of a [B][T][N] tensor <-> vf[N] for the rows b = nb*LB .. nb*LB + LB - 1 (missing: zeros) */
+static void load_rows(vf *dst, const float *src, int N, int nb, int B, long stride) {
+    float *d = (float *)dst;  /* scalar stores into a float view (no vector-lane inserts) */
+    const int nq = B - nb * LB < LB ? B - nb * LB : LB;
+    if (nq < LB) memset(d, 0, sizeof(float) * N * LB);
+    for (int q = 0; q < nq; q++) {
+        const float *row = src + (long)(nb * LB + q) * stride;
+        for (int j = 0; j < N; j++) d[j * LB + q] = row[j];
+    }
 }
 
-/* y[0:m] += sum_k x[k] * WT[k][0:m]   (WT row-major [kn][ld], columns 0..m-1) */
-static inline void matvec_t(float *restrict y, const float *restrict x, const float *restrict WT, int kn, int m, int ld) {
-    for (int k = 0; k < kn; k++) axpy(y, x[k], WT + (long)k * ld, m);
+static void store_rows(float *dst, const vf *src, int N, int nb, int B, long stride) {
+    const float *s = (const float *)src;
+    const int nq = B - nb * LB < LB ? B - nb * LB : LB;
+    for (int q = 0; q < nq; q++) {
+        float *row = dst + (long)(nb * LB + q) * stride;
+        for (int j = 0; j < N; j++) row[j] = s[j * LB + q];
+    }
 }
 
-/* Forward over all steps, one episode row at a time (rows are independent).
-   Layouts (row-major): Tin/X/YL/S/A/Y [T][B][D], Hs [T][B][H], H = CF + CS, h = [tanh u_cf, tanh u_cs].
-   Transposed weights: WaxT [D][D] (x part of W_A), WacT [CF][D] (Cf part of W_A), WcfioT [D][CF],
-   WcfcfT [CF][CF], WcfcsT [CS][CF], WcscfT [CF][CS], WcscsT [CS][CS], WiocfT [CF][D]. */
-void mtrnn_forward(int B, int T, int D, int CF, int CS, int att,
-                   const float *Tin, const float *alpha, float dec_f, float rate_f, float dec_s, float rate_s,
-                   const float *WaxT, const float *WacT, const float *bA,
-                   const float *WcfioT, const float *WcfcfT, const float *WcfcsT, const float *bcf,
-                   const float *WcscfT, const float *WcscsT, const float *bcs,
-                   const float *WiocfT, const float *bio,
-                   float *X, float *Hs, float *YL, float *S, float *A, float *Y) {
-    const int H = CF + CS;
-    float ucf[CF > 0 ? CF : 1], ucs[CS > 0 ? CS : 1], hprev[H], l[D], g[D], pcf[CF], pcs[CS > 0 ? CS : 1], yo[D];
-    for (int b = 0; b < B; b++) {
-        memset(ucf, 0, sizeof(float) * CF);
-        memset(ucs, 0, sizeof(float) * CS);
-        memset(hprev, 0, sizeof(float) * H);
-        const float *yprev = 0;
-        for (int t = 0; t < T; t++) {
-            const long o = ((long)t * B + b);
-            const float *tin = Tin + o * D;
-            float *x = X + o * D;
-            if (t == 0) {
-                for (int j = 0; j < D; j++) x[j] = tin[j];
-            } else {
-                for (int j = 0; j < D; j++) x[j] = alpha[j] * yprev[j] + (1.0f - alpha[j]) * tin[j];
+/* acc[j][k] += sum_c G[c][j] * V[c][k] over nc stored steps (lane-wise; the caller sums the lanes).
+   G, V: nc vectors with strides gs, vs (in vf). 2 x 2 register tiles: 4 loads feed 4 FMAs. */
+static void chunk_acc(vf *restrict acc, const vf *restrict G, int gs, const vf *restrict V, int vs,
+                      int N, int K, int nc) {
+    int j = 0;
+    for (; j + 2 <= N; j += 2) {
+        vf *r0 = acc + (long)j * K, *r1 = r0 + K;
+        int k = 0;
+        for (; k + 2 <= K; k += 2) {
+            vf a00 = r0[k], a01 = r0[k + 1], a10 = r1[k], a11 = r1[k + 1];
+            for (int c = 0; c < nc; c++) {
+                const vf *g = G + (long)c * gs, *v = V + (long)c * vs;
+                const vf g0 = g[j], g1 = g[j + 1], v0 = v[k], v1 = v[k + 1];
+                a00 += g0 * v0; a01 += g0 * v1; a10 += g1 * v0; a11 += g1 * v1;
             }
-            const float *hcf = hprev, *hcs = hprev + CF;
-            if (att) {
-                float *yl = YL + o * D, *s = S + o * D, *a = A + o * D;
-                for (int j = 0; j < D; j++) l[j] = bA[j];
-                matvec_t(l, x, WaxT, D, D, D);
-                matvec_t(l, hcf, WacT, CF, D, D);
-                vtanh(yl, l, D);
-                float mx = yl[0];
-                for (int j = 1; j < D; j++) mx = yl[j] > mx ? yl[j] : mx;
-                float sum = 0.0f;
-                for (int j = 0; j < D; j++) { s[j] = f_exp(yl[j] - mx); }
-                for (int j = 0; j < D; j++) sum += s[j];
-                float inv = 1.0f / sum;
-                for (int j = 0; j < D; j++) s[j] *= inv;
-                for (int j = 0; j < D; j++) a[j] = f_sigmoid(s[j]);
-                for (int j = 0; j < D; j++) g[j] = a[j] * x[j];
-            } else {
-                for (int j = 0; j < D; j++) g[j] = x[j];
+            r0[k] = a00; r0[k + 1] = a01; r1[k] = a10; r1[k + 1] = a11;
+        }
+        for (; k < K; k++) {
+            vf a0 = r0[k], a1 = r1[k];
+            for (int c = 0; c < nc; c++) {
+                const vf v0 = V[(long)c * vs + k];
+                a0 += G[(long)c * gs + j] * v0; a1 += G[(long)c * gs + j + 1] * v0;
             }
-            for (int j = 0; j < CF; j++) pcf[j] = bcf[j];
-            matvec_t(pcf, g, WcfioT, D, CF, CF);
-            matvec_t(pcf, hcf, WcfcfT, CF, CF, CF);
-            matvec_t(pcf, hcs, WcfcsT, CS, CF, CF);
-            for (int j = 0; j < CS; j++) pcs[j] = bcs[j];
-            matvec_t(pcs, hcf, WcscfT, CF, CS, CS);
-            matvec_t(pcs, hcs, WcscsT, CS, CS, CS);
-            float *h = Hs + o * H;
-            for (int j = 0; j < CF; j++) ucf[j] = dec_f * ucf[j] + rate_f * pcf[j];
-            for (int j = 0; j < CS; j++) ucs[j] = dec_s * ucs[j] + rate_s * pcs[j];
-            vtanh(h, ucf, CF);
-            vtanh(h + CF, ucs, CS);
-            for (int j = 0; j < D; j++) yo[j] = bio[j];
-            matvec_t(yo, h, WiocfT, CF, D, D);
-            float *y = Y + o * D;
-            vtanh(y, yo, D);
-            memcpy(hprev, h, sizeof(float) * H);
-            yprev = y;
+            r0[k] = a0; r1[k] = a1;
+        }
+    }
+    for (; j < N; j++) {
+        vf *r0 = acc + (long)j * K;
+        for (int k = 0; k < K; k++) {
+            vf a0 = r0[k];
+            for (int c = 0; c < nc; c++) a0 += G[(long)c * gs + j] * V[(long)c * vs + k];
+            r0[k] = a0;
         }
     }
 }
 
-/* BPTT input-gradient recursion (weight gradients are accumulated by the caller from these).
-   Outputs: GO [T][B][D] (grad of the IO pre-activation), GL [T][B][D] (grad of the attention
-   pre-activation u_A), GP [T][B][H] (grad of p, the bracket of Eqs. 7-8), GX [T][B][D] (grad of x_IO).
-   Weights in their natural [out][in] layout: Wa [D][D+CF], Wcfio [CF][D], Wcfcf [CF][CF], Wcfcs [CF][CS],
-   Wcscf [CS][CF], Wcscs [CS][CS], Wiocf [D][CF]. */
+/* Forward over all steps, one block of LB episode rows at a time (blocks are independent).
+   Tin, YU: [B][T][D] (row-major, as the caller holds them). Stored activations for the backward pass,
+   blocked [T][NB][N] vf: X, YL, S, A, Y (N = D) and Hs (N = H = CF + CS, h = [y_Cf, y_Cs]).
+   Packed weights ([out][in]): Wa [D][D+CF] = W_A over [x_IO, x_Cf]; Wcf [CF][D+H] = [W_CfIO, W_CfCf, W_CfCs];
+   Wcs [CS][H] = [W_CsCf, W_CsCs]; Wio [D][CF] = W_IOCf. bcf, bcs: the summed biases of those rows. */
+void mtrnn_forward(int B, int T, int D, int CF, int CS, int att,
+                   const float *Tin, const float *alpha, float dec_f, float rate_f, float dec_s, float rate_s,
+                   const float *Wa, const float *bA, const float *Wcf, const float *bcf,
+                   const float *Wcs, const float *bcs, const float *Wio, const float *bio,
+                   vf *X, vf *Hs, vf *YL, vf *S, vf *A, vf *Y, float *YU) {
+    FTZ_BEGIN
+    const int H = CF + CS, NB = (B + LB - 1) / LB;
+    const long rs = (long)T * D;
+    vf xin[D + CF], gin[D + H], u[H], p[H], l[D], yo[D], tin[D];
+    for (int nb = 0; nb < NB; nb++) {
+        for (int i = 0; i < H; i++) u[i] = (vf){0};
+        for (int i = 0; i < D + H; i++) gin[i] = (vf){0};   /* gin = [g; h_prev] */
+        for (int i = 0; i < D + CF; i++) xin[i] = (vf){0};  /* xin = [x; h_prev_cf] */
+        const vf *yprev = 0;
+        for (int t = 0; t < T; t++) {
+            const long o = ((long)t * NB + nb);
+            load_rows(tin, Tin + (long)t * D, D, nb, B, rs);
+            vf *x = X + o * D;
+            if (t == 0) {
+                for (int j = 0; j < D; j++) x[j] = tin[j];
+            } else {
+                for (int j = 0; j < D; j++) x[j] = alpha[j] * yprev[j] + (1.0f - alpha[j]) * tin[j];  /* Eq. 10 */
+            }
+            if (att) {
+                vf *yl = YL + o * D, *s = S + o * D, *a = A + o * D;
+                for (int j = 0; j < D; j++) xin[j] = x[j];
+                mv(l, Wa, D + CF, bA, xin, D, D + CF, 0);        /* Eq. 2 */
+                vf mx = yl[0] = v_tanh(l[0]);                     /* Eq. 3 */
+                for (int j = 1; j < D; j++) { yl[j] = v_tanh(l[j]); mx = sel(yl[j] > mx, yl[j], mx); }
+                vf sum = (vf){0};
+                for (int j = 0; j < D; j++) { s[j] = v_exp(yl[j] - mx); sum += s[j]; }
+                const vf inv = 1.0f / sum;
+                for (int j = 0; j < D; j++) {
+                    s[j] *= inv;
+                    a[j] = v_sigmoid(s[j]);                       /* Eq. 4 */
+                    gin[j] = a[j] * x[j];
+                }
+            } else {
+                for (int j = 0; j < D; j++) gin[j] = x[j];
+            }
+            mv(p, Wcf, D + H, bcf, gin, CF, D + H, 0);          /* Eq. 7 bracket */
+            mv(p + CF, Wcs, H, bcs, gin + D, CS, H, 0);         /* Eq. 8 bracket */
+            vf *h = Hs + o * H;
+            for (int i = 0; i < CF; i++) { u[i] = dec_f * u[i] + rate_f * p[i]; h[i] = v_tanh(u[i]); }  /* Eqs. 7, 9 */
+            for (int i = CF; i < H; i++) { u[i] = dec_s * u[i] + rate_s * p[i]; h[i] = v_tanh(u[i]); }  /* Eqs. 8, 9 */
+            mv(yo, Wio, CF, bio, h, D, CF, 0);                  /* Eq. 6 */
+            vf *y = Y + o * D;
+            for (int j = 0; j < D; j++) y[j] = v_tanh(yo[j]);
+            store_rows(YU + (long)t * D, y, D, nb, B, rs);
+            for (int i = 0; i < H; i++) gin[D + i] = h[i];
+            for (int i = 0; i < CF; i++) xin[D + i] = h[i];
+            yprev = y;
+        }
+    }
+    FTZ_END
+}
+
+/* BPTT: the input-gradient recursion over t. The weight gradients are sums over steps of outer
+   products (gradient x layer input); the vectors of CH consecutive steps are kept in a small ring and
+   folded into lane-wise accumulators once per chunk (the caller sums the LB lanes): dWa [D][D+CF], dbA [D],
+   dWcf [CF][D+H], dbcf [CF], dWcs [CS][H], dbcs [CS], dWio [D][CF], dbio [D] (vf, zero-initialised).
+   GYU: dE/dy_IO [B][T][D]; GXU (optional, may be 0): dE/dx_IO [B][T][D].
+   Transposed packed weights: WaT [D+CF][D], WcfT [D+H][CF], WcsT [H][CS], WioT [CF][D]. */
+#define CH 16
 void mtrnn_backward(int B, int T, int D, int CF, int CS, int att,
-                    const float *GY, const float *alpha, float dec_f, float rate_f, float dec_s, float rate_s,
-                    const float *Wa, const float *Wcfio, const float *Wcfcf, const float *Wcfcs,
-                    const float *Wcscf, const float *Wcscs, const float *Wiocf,
-                    const float *X, const float *Hs, const float *YL, const float *S, const float *A, const float *Y,
-                    float *GO, float *GL, float *GP, float *GX) {
-    const int H = CF + CS, LDA = D + CF;
-    float gh[H], gucf[CF], gucs[CS > 0 ? CS : 1], gg[D], gs[D];
-    for (int b = 0; b < B; b++) {
-        memset(gucf, 0, sizeof(float) * CF);
-        memset(gucs, 0, sizeof(float) * CS);
+                    const float *GYU, const float *alpha, float dec_f, float rate_f, float dec_s, float rate_s,
+                    const float *WaT, const float *WcfT, const float *WcsT, const float *WioT,
+                    const vf *X, const vf *Hs, const vf *YL, const vf *S, const vf *A, const vf *Y,
+                    vf *dWa, vf *dbA, vf *dWcf, vf *dbcf, vf *dWcs, vf *dbcs, vf *dWio, vf *dbio, float *GXU) {
+    FTZ_BEGIN
+    const int H = CF + CS, NB = (B + LB - 1) / LB, DX = D + CF, DG = D + H;
+    const long rs = (long)T * D;
+    vf gh[H], gu[H], gg[D], gs[D], gyd[D], gx_a[D], gx_b[D];
+    /* ring of the last CH steps: gradients (go, gl, gp) and layer inputs (xin = [x; h_prev_cf],
+       gin = [A*x; h_prev], h) */
+    vf r_go[CH * D], r_gl[CH * D], r_gp[CH * H], r_xin[CH * DX], r_gin[CH * DG], r_h[CH * CF];
+    for (int nb = 0; nb < NB; nb++) {
+        vf *gx = gx_a, *gxn = gx_b;
+        const vf *gln = 0, *gpn = 0;
+        int c = 0;
+        for (int i = 0; i < H; i++) gu[i] = (vf){0};
         for (int t = T - 1; t >= 0; t--) {
-            const long o = ((long)t * B + b);
-            const float *y = Y + o * D, *gyd = GY + o * D, *h = Hs + o * H, *x = X + o * D;
-            float *go = GO + o * D, *gp = GP + o * H, *gx = GX + o * D, *gl = GL + o * D;
+            const long o = ((long)t * NB + nb);
+            const vf *y = Y + o * D, *h = Hs + o * H, *x = X + o * D;
+            const vf *hp = t > 0 ? Hs + (o - NB) * H : 0;  /* h[t-1] (zero at t = 0) */
+            vf *go = r_go + c * D, *gl = r_gl + c * D, *gp = r_gp + c * H;
+            vf *xin = r_xin + c * DX, *gin = r_gin + c * DG, *hc = r_h + c * CF;
+            load_rows(gyd, GYU + (long)t * D, D, nb, B, rs);
             if (t < T - 1) {
-                const float *gxn = GX + (o + B) * D;
                 for (int j = 0; j < D; j++) go[j] = (gyd[j] + alpha[j] * gxn[j]) * (1.0f - y[j] * y[j]);
             } else {
                 for (int j = 0; j < D; j++) go[j] = gyd[j] * (1.0f - y[j] * y[j]);
             }
-            memset(gh, 0, sizeof(float) * H);
-            for (int j = 0; j < D; j++) axpy(gh, go[j], Wiocf + (long)j * CF, CF);
+            mv(gh, WioT, D, 0, go, CF, D, 0);
+            for (int i = CF; i < H; i++) gh[i] = (vf){0};
             if (t < T - 1) {
-                const float *gpn = GP + (o + B) * H;
-                if (att) {
-                    const float *gln = GL + (o + B) * D;
-                    for (int j = 0; j < D; j++) axpy(gh, gln[j], Wa + (long)j * LDA + D, CF);
-                }
-                for (int j = 0; j < CF; j++) { axpy(gh, gpn[j], Wcfcf + (long)j * CF, CF); axpy(gh + CF, gpn[j], Wcfcs + (long)j * CS, CS); }
-                for (int j = 0; j < CS; j++) { axpy(gh, gpn[CF + j], Wcscf + (long)j * CF, CF); axpy(gh + CF, gpn[CF + j], Wcscs + (long)j * CS, CS); }
+                if (att) mv(gh, WaT + (long)D * D, D, 0, gln, CF, D, 1);
+                mv(gh, WcfT + (long)D * CF, CF, 0, gpn, H, CF, 1);
+                mv(gh, WcsT, CS, 0, gpn + CF, H, CS, 1);
             }
-            for (int j = 0; j < CF; j++) gucf[j] = dec_f * gucf[j] + gh[j] * (1.0f - h[j] * h[j]);
-            for (int j = 0; j < CS; j++) gucs[j] = dec_s * gucs[j] + gh[CF + j] * (1.0f - h[CF + j] * h[CF + j]);
-            for (int j = 0; j < CF; j++) gp[j] = rate_f * gucf[j];
-            for (int j = 0; j < CS; j++) gp[CF + j] = rate_s * gucs[j];
-            memset(gg, 0, sizeof(float) * D);
-            for (int j = 0; j < CF; j++) axpy(gg, gp[j], Wcfio + (long)j * D, D);
+            for (int i = 0; i < CF; i++) { gu[i] = dec_f * gu[i] + gh[i] * (1.0f - h[i] * h[i]); gp[i] = rate_f * gu[i]; }
+            for (int i = CF; i < H; i++) { gu[i] = dec_s * gu[i] + gh[i] * (1.0f - h[i] * h[i]); gp[i] = rate_s * gu[i]; }
+            mv(gg, WcfT, CF, 0, gp, D, CF, 0);
+            for (int i = 0; i < H; i++) gin[D + i] = hp ? hp[i] : (vf){0};
+            for (int i = 0; i < CF; i++) hc[i] = h[i];
             if (att) {
-                const float *s = S + o * D, *a = A + o * D, *yl = YL + o * D;
-                float dot = 0.0f;
-                for (int j = 0; j < D; j++) gs[j] = gg[j] * x[j] * (a[j] * (1.0f - a[j]));
-                for (int j = 0; j < D; j++) dot += gs[j] * s[j];
-                for (int j = 0; j < D; j++) gl[j] = s[j] * (gs[j] - dot) * (1.0f - yl[j] * yl[j]);
-                for (int j = 0; j < D; j++) gx[j] = gg[j] * a[j];
-                for (int j = 0; j < D; j++) axpy(gx, gl[j], Wa + (long)j * LDA, D);
+                const vf *s = S + o * D, *a = A + o * D, *yl = YL + o * D;
+                vf dot = (vf){0};
+                for (int j = 0; j < D; j++) { gs[j] = gg[j] * x[j] * (a[j] * (1.0f - a[j])); dot += gs[j] * s[j]; }
+                for (int j = 0; j < D; j++) { gl[j] = s[j] * (gs[j] - dot) * (1.0f - yl[j] * yl[j]); gx[j] = gg[j] * a[j]; }
+                mv(gx, WaT, D, 0, gl, D, D, 1);
+                for (int j = 0; j < D; j++) { xin[j] = x[j]; gin[j] = a[j] * x[j]; }
+                for (int i = 0; i < CF; i++) xin[D + i] = gin[D + i];
+                for (int j = 0; j < D; j++) dbA[j] += gl[j];
             } else {
-                for (int j = 0; j < D; j++) gx[j] = gg[j];
+                for (int j = 0; j < D; j++) { gx[j] = gg[j]; gin[j] = x[j]; }
+            }
+            for (int j = 0; j < CF; j++) dbcf[j] += gp[j];
+            for (int j = 0; j < CS; j++) dbcs[j] += gp[CF + j];
+            for (int j = 0; j < D; j++) dbio[j] += go[j];
+            if (GXU) store_rows(GXU + (long)t * D, gx, D, nb, B, rs);
+            gln = gl; gpn = gp;
+            vf *tmp = gx; gx = gxn; gxn = tmp;
+            if (++c == CH || t == 0) {  /* fold the chunk into the weight-gradient accumulators */
+                if (att) chunk_acc(dWa, r_gl, D, r_xin, DX, D, DX, c);
+                chunk_acc(dWcf, r_gp, H, r_gin, DG, CF, DG, c);
+                chunk_acc(dWcs, r_gp + CF, H, r_gin + D, DG, CS, H, c);
+                chunk_acc(dWio, r_go, D, r_h, CF, D, CF, c);
+                c = 0;
             }
         }
     }
+    FTZ_END
 }
 """
 
-_BASE_FLAGS = ["-O3", "-fPIC", "-shared", "-fno-math-errno", "-std=c99"]
+# -ffinite-math-only / -fno-signed-zeros turn the clamps into min/max so the exp/tanh loops vectorise
+# (inputs are finite: the data loader rejects non-finite values).
+_BASE_FLAGS = ["-O3", "-fPIC", "-shared", "-std=c99", "-ffp-contract=fast", "-fno-math-errno", "-ffinite-math-only",
+               "-fno-signed-zeros"]
 _FLAG_SETS = [[*_BASE_FLAGS, "-march=native"], _BASE_FLAGS]  # the second if the compiler rejects -march=native
 _lock = threading.Lock()
 _lib = None
@@ -266,9 +368,9 @@ def _build() -> ctypes.CDLL:
     else:
         raise RuntimeError("; ".join(errors))
     i, f, p = ctypes.c_int, ctypes.c_float, ctypes.c_void_p
-    lib.mtrnn_forward.argtypes = [i] * 6 + [p, p, f, f, f, f] + [p] * 3 + [p] * 4 + [p] * 3 + [p] * 2 + [p] * 6
+    lib.mtrnn_forward.argtypes = [i] * 6 + [p, p, f, f, f, f] + [p] * 8 + [p] * 7
     lib.mtrnn_forward.restype = None
-    lib.mtrnn_backward.argtypes = [i] * 6 + [p, p, f, f, f, f] + [p] * 7 + [p] * 6 + [p] * 4
+    lib.mtrnn_backward.argtypes = [i] * 6 + [p, p, f, f, f, f] + [p] * 4 + [p] * 6 + [p] * 8 + [p]
     lib.mtrnn_backward.restype = None
     return lib
 
@@ -293,40 +395,59 @@ def error() -> str | None:
     return _error
 
 
+LANES = 16  # LB in the C source
+
+
 def _ptr(t: torch.Tensor) -> int:
-    assert t.dtype == torch.float32 and t.is_contiguous() and t.device.type == "cpu"
+    if not (t.dtype == torch.float32 and t.is_contiguous() and t.device.type == "cpu" and t.data_ptr() % 64 == 0):
+        raise ValueError("MTRNN kernel: expected a contiguous, 64-byte aligned float32 CPU tensor")
     return t.data_ptr()
 
 
-def forward(lib, t_tm, alpha, dec_f, rate_f, dec_s, rate_s, w: dict, attention: bool):
-    """Run the forward loop on time-major T [T, B, D]; returns the stored activations (time-major)."""
-    steps, bsz, d = t_tm.shape
-    cf, cs = w["cfcf"].shape[0], w["cscs"].shape[0]
-    e = lambda *s: torch.empty(*s, dtype=torch.float32)  # noqa: E731
-    x, hs, y = e(steps, bsz, d), e(steps, bsz, cf + cs), e(steps, bsz, d)
-    yl, s, a = (e(steps, bsz, d) for _ in range(3)) if attention else (e(1), e(1), e(1))
-    T = lambda m: m.t().contiguous()  # noqa: E731
-    dummy = e(1)
-    wa = w["a"]
-    keep = [T(wa[:, :d]) if attention else dummy, T(wa[:, d:]) if attention else dummy, w["b_a"] if attention else dummy,
-            T(w["cfio"]), T(w["cfcf"]), T(w["cfcs"]), w["b_cf"], T(w["cscf"]), T(w["cscs"]), w["b_cs"], T(w["iocf"]), w["b_io"]]
-    tin, alpha = t_tm.contiguous(), alpha.contiguous()
-    lib.mtrnn_forward(bsz, steps, d, cf, cs, int(attention), _ptr(tin), _ptr(alpha), dec_f, rate_f, dec_s, rate_s,
-                      *[_ptr(k) for k in keep], *[_ptr(k) for k in (x, hs, yl, s, a, y)])
-    return {"x": x, "h": hs, "yl": yl, "s": s, "a": a, "y": y}
+def pack_weights(w: dict, attention: bool) -> dict:
+    """The kernel's packed matrices (see the C source) and their transposes."""
+    d = w["iocf"].shape[0]
+    e = torch.zeros(1)
+    wa = w["a"].contiguous() if attention else e
+    wcf = torch.cat([w["cfio"], w["cfcf"], w["cfcs"]], 1).contiguous()
+    wcs = torch.cat([w["cscf"], w["cscs"]], 1).contiguous()
+    wio = w["iocf"].contiguous()
+    return {"wa": wa, "ba": w["b_a"].contiguous() if attention else e, "wcf": wcf, "bcf": w["b_cf"].contiguous(),
+            "wcs": wcs, "bcs": w["b_cs"].contiguous(), "wio": wio, "bio": w["b_io"].contiguous(),
+            "waT": wa.t().contiguous() if attention else e, "wcfT": wcf.t().contiguous(), "wcsT": wcs.t().contiguous(),
+            "wioT": wio.t().contiguous(), "d": d}
 
 
-def backward(lib, g_y_tm, alpha, dec_f, rate_f, dec_s, rate_s, w: dict, acts: dict, attention: bool):
-    """BPTT input-gradient recursion; returns go, gl, gp, gx (time-major)."""
-    steps, bsz, d = g_y_tm.shape
-    cf, cs = w["cfcf"].shape[0], w["cscs"].shape[0]
+def forward(lib, t_seq, alpha, dec_f, rate_f, dec_s, rate_s, pw: dict, cf: int, cs: int, attention: bool):
+    """Forward loop on T [B, T, D]. Returns ``(y_IO [B, T, D], blocked activations for backward)``."""
+    b, steps, d = t_seq.shape
+    nb = -(-b // LANES)
     e = lambda *s: torch.empty(*s, dtype=torch.float32)  # noqa: E731
-    go, gp, gx = e(steps, bsz, d), e(steps, bsz, cf + cs), e(steps, bsz, d)
-    gl = e(steps, bsz, d) if attention else e(1)
-    wa = w["a"].contiguous() if attention else e(1)
-    mats = [wa, *(w[k].contiguous() for k in ("cfio", "cfcf", "cfcs", "cscf", "cscs", "iocf"))]
-    gy = g_y_tm.contiguous()
-    lib.mtrnn_backward(bsz, steps, d, cf, cs, int(attention), _ptr(gy), _ptr(alpha.contiguous()), dec_f, rate_f, dec_s, rate_s,
-                       *[_ptr(m) for m in mats], *[_ptr(acts[k]) for k in ("x", "h", "yl", "s", "a", "y")],
-                       _ptr(go), _ptr(gl), _ptr(gp), _ptr(gx))
-    return {"go": go, "gl": gl if attention else None, "gp": gp, "gx": gx}
+    x, hs, y = e(steps, nb, d, LANES), e(steps, nb, cf + cs, LANES), e(steps, nb, d, LANES)
+    yl, s, a = (e(steps, nb, d, LANES) for _ in range(3)) if attention else (e(16), e(16), e(16))
+    y_out = e(b, steps, d)
+    lib.mtrnn_forward(b, steps, d, cf, cs, int(attention), _ptr(t_seq.contiguous()), _ptr(alpha.contiguous()),
+                      dec_f, rate_f, dec_s, rate_s,
+                      *[_ptr(pw[k]) for k in ("wa", "ba", "wcf", "bcf", "wcs", "bcs", "wio", "bio")],
+                      *[_ptr(k) for k in (x, hs, yl, s, a, y, y_out)])
+    return y_out, {"x": x, "h": hs, "yl": yl, "s": s, "a": a, "y": y}
+
+
+def backward(lib, g_y, alpha, dec_f, rate_f, dec_s, rate_s, pw: dict, blk: dict, cf: int, cs: int, attention: bool,
+             want_gx: bool = False):
+    """BPTT for dE/dy_IO [B, T, D]. Returns the packed weight gradients {"wa", "ba", "wcf", "bcf", "wcs",
+    "bcs", "wio", "bio"} and, with ``want_gx``, dE/dx_IO [B, T, D] as "gx"."""
+    b, steps, d = g_y.shape
+    h = cf + cs
+    z = lambda *s: torch.zeros(*s, LANES, dtype=torch.float32)  # noqa: E731
+    acc = {"wa": z(d, d + cf) if attention else z(1), "ba": z(d) if attention else z(1), "wcf": z(cf, d + h), "bcf": z(cf),
+           "wcs": z(cs, h), "bcs": z(cs), "wio": z(d, cf), "bio": z(d)}
+    gx = torch.empty(b, steps, d, dtype=torch.float32) if want_gx else None
+    lib.mtrnn_backward(b, steps, d, cf, cs, int(attention), _ptr(g_y.contiguous()), _ptr(alpha.contiguous()),
+                       dec_f, rate_f, dec_s, rate_s, *[_ptr(pw[k]) for k in ("waT", "wcfT", "wcsT", "wioT")],
+                       *[_ptr(blk[k]) for k in ("x", "h", "yl", "s", "a", "y")],
+                       *[_ptr(acc[k]) for k in ("wa", "ba", "wcf", "bcf", "wcs", "bcs", "wio", "bio")],
+                       _ptr(gx) if gx is not None else None)
+    out = {k: v.sum(-1) for k, v in acc.items()}
+    out["gx"] = gx
+    return out

@@ -135,56 +135,43 @@ class _FastMTRNN(torch.autograd.Function):
         w = _weights(params, d, params[4].shape[0], params[10].shape[0], t_seq.dtype, t_seq.device)
         cf, cs = w["cfcf"].shape[0], w["cscs"].shape[0]
         dec_f, rate_f, dec_s, rate_s = 1.0 - 1.0 / tau[0], 1.0 / tau[0], 1.0 - 1.0 / tau[1], 1.0 / tau[1]
-        t_tm = t_seq.transpose(0, 1).contiguous()
         lib = mtrnn_ckernel.get_lib() if (t_seq.dtype == torch.float32 and t_seq.device.type == "cpu") else None
         if lib is not None:
-            acts = mtrnn_ckernel.forward(lib, t_tm, alpha, dec_f, rate_f, dec_s, rate_s, w, attention)
-            packed = None
+            packed = mtrnn_ckernel.pack_weights(w, attention)
+            y, blk = mtrnn_ckernel.forward(lib, t_seq, alpha, dec_f, rate_f, dec_s, rate_s, packed, cf, cs, attention)
+            acts = {"blocked": blk, "y_bt": y}
         else:
             dec = torch.cat([torch.full((cf,), dec_f), torch.full((cs,), dec_s)]).to(t_seq)
             rate = torch.cat([torch.full((cf,), rate_f), torch.full((cs,), rate_s)]).to(t_seq)
-            acts, packed = _torch_forward(t_tm, alpha, dec, rate, w, attention)
+            acts, packed = _torch_forward(t_seq.transpose(0, 1).contiguous(), alpha, dec, rate, w, attention)
+            acts["y_bt"] = acts["y"].transpose(0, 1)
         ctx.lib, ctx.packed, ctx.w, ctx.acts, ctx.attention = lib, packed, w, acts, attention
         ctx.rates = (dec_f, rate_f, dec_s, rate_s)
         ctx.alpha = alpha
         ctx.has_bias = tuple(p is not None for p in params[1::2])
-        return acts["y"].transpose(0, 1)
+        return acts["y_bt"]
 
     @staticmethod
     def backward(ctx, g_y):
         attention, w, acts, alpha = ctx.attention, ctx.w, ctx.acts, ctx.alpha
-        g_tm = g_y.transpose(0, 1).contiguous()
-        steps, bsz, d = g_tm.shape
+        bsz, steps, d = g_y.shape
         cf, cs = w["cfcf"].shape[0], w["cscs"].shape[0]
         dec_f, rate_f, dec_s, rate_s = ctx.rates
+        want_gx = ctx.needs_input_grad[0]
         if ctx.lib is not None:
-            g = mtrnn_ckernel.backward(ctx.lib, g_tm, alpha, dec_f, rate_f, dec_s, rate_s, w, acts, attention)
+            pg = mtrnn_ckernel.backward(ctx.lib, g_y, alpha, dec_f, rate_f, dec_s, rate_s, ctx.packed, acts["blocked"],
+                                        cf, cs, attention, want_gx)
+            grads = {"cfio": pg["wcf"][:, :d], "cfcf": pg["wcf"][:, d:d + cf], "cfcs": pg["wcf"][:, d + cf:],
+                     "cscf": pg["wcs"][:, :cf], "cscs": pg["wcs"][:, cf:], "iocf": pg["wio"],
+                     "b_cf": pg["bcf"], "b_cs": pg["bcs"], "b_io": pg["bio"]}
+            if attention:
+                grads["a"], grads["b_a"] = pg["wa"], pg["ba"]
+            gx_bt = pg["gx"]
         else:
-            dec = torch.cat([torch.full((cf,), dec_f), torch.full((cs,), dec_s)]).to(g_tm)
-            rate = torch.cat([torch.full((cf,), rate_f), torch.full((cs,), rate_s)]).to(g_tm)
-            wax = w["a"][:, :d].contiguous() if attention else None
-            g = _torch_backward(g_tm, alpha, dec, rate, ctx.packed, acts, attention, wax)
-        # weight gradients: one matmul each over all (t, episode) rows
-        rows = steps * bsz
-        flat = lambda t_: t_.reshape(rows, t_.shape[-1])  # noqa: E731
-        go, gp, x, h = flat(g["go"]), flat(g["gp"]), flat(acts["x"]), flat(acts["h"])
-        h_prev = flat(torch.cat([torch.zeros_like(acts["h"][:1]), acts["h"][:-1]], 0))
-        hcf_prev, hcs_prev = h_prev[:, :cf], h_prev[:, cf:]
-        gpf, gps = gp[:, :cf], gp[:, cf:]
-        g_in = flat(acts["a"] * acts["x"]) if attention else x  # A * x_IO, the input of W_CfIO
-        grads = {
-            "cfio": gpf.t().mm(g_in), "cfcf": gpf.t().mm(hcf_prev), "cfcs": gpf.t().mm(hcs_prev),
-            "cscf": gps.t().mm(hcf_prev), "cscs": gps.t().mm(hcs_prev), "iocf": go.t().mm(h[:, :cf]),
-            "b_cf": gpf.sum(0), "b_cs": gps.sum(0), "b_io": go.sum(0),
-        }
-        if attention:
-            gl = flat(g["gl"])
-            grads["a"] = torch.cat([gl.t().mm(x), gl.t().mm(hcf_prev)], 1)
-            grads["b_a"] = gl.sum(0)
+            grads, gx_bt = _torch_backward_grads(ctx, g_y.transpose(0, 1).contiguous(), cf, cs, d, want_gx)
         g_t = None
-        if ctx.needs_input_grad[0]:
-            gx = g["gx"]
-            g_t = torch.cat([gx[:1], (1.0 - alpha) * gx[1:]], 0).transpose(0, 1)
+        if want_gx:
+            g_t = torch.cat([gx_bt[:, :1], (1.0 - alpha) * gx_bt[:, 1:]], 1)
         hb = ctx.has_bias
         bias = lambda i, k: grads[k] if hb[i] else None  # noqa: E731
         ctx.acts = ctx.w = ctx.packed = None
@@ -194,6 +181,34 @@ class _FastMTRNN(torch.autograd.Function):
             grads["cfio"], bias(1, "b_cf"), grads["cfcf"], bias(2, "b_cf"), grads["cfcs"], bias(3, "b_cf"),
             grads["cscf"], bias(4, "b_cs"), grads["cscs"], bias(5, "b_cs"), grads["iocf"], bias(6, "b_io"),
         )
+
+
+def _torch_backward_grads(ctx, g_tm, cf, cs, d, want_gx):
+    """Torch fallback: input-gradient loop, then each weight gradient as one matmul over all rows."""
+    attention, w, acts, alpha = ctx.attention, ctx.w, ctx.acts, ctx.alpha
+    steps, bsz, _ = g_tm.shape
+    dec_f, rate_f, dec_s, rate_s = ctx.rates
+    dec = torch.cat([torch.full((cf,), dec_f), torch.full((cs,), dec_s)]).to(g_tm)
+    rate = torch.cat([torch.full((cf,), rate_f), torch.full((cs,), rate_s)]).to(g_tm)
+    wax = w["a"][:, :d].contiguous() if attention else None
+    g = _torch_backward(g_tm, alpha, dec, rate, ctx.packed, acts, attention, wax)
+    rows = steps * bsz
+    flat = lambda t_: t_.reshape(rows, t_.shape[-1])  # noqa: E731
+    go, gp, x, h = flat(g["go"]), flat(g["gp"]), flat(acts["x"]), flat(acts["h"])
+    h_prev = flat(torch.cat([torch.zeros_like(acts["h"][:1]), acts["h"][:-1]], 0))
+    hcf_prev, hcs_prev = h_prev[:, :cf], h_prev[:, cf:]
+    gpf, gps = gp[:, :cf], gp[:, cf:]
+    g_in = flat(acts["a"] * acts["x"]) if attention else x  # A * x_IO, the input of W_CfIO
+    grads = {
+        "cfio": gpf.t().mm(g_in), "cfcf": gpf.t().mm(hcf_prev), "cfcs": gpf.t().mm(hcs_prev),
+        "cscf": gps.t().mm(hcf_prev), "cscs": gps.t().mm(hcs_prev), "iocf": go.t().mm(h[:, :cf]),
+        "b_cf": gpf.sum(0), "b_cs": gps.sum(0), "b_io": go.sum(0),
+    }
+    if attention:
+        gl = flat(g["gl"])
+        grads["a"] = torch.cat([gl.t().mm(x), gl.t().mm(hcf_prev)], 1)
+        grads["b_a"] = gl.sum(0)
+    return grads, (g["gx"].transpose(0, 1) if want_gx else None)
 
 
 def fast_sequence(cell: MTRNNCell, t_seq: torch.Tensor) -> torch.Tensor:

@@ -50,8 +50,26 @@ def build_model(cfg: ModelConfig) -> EggModel:
     return EggModel(cfg)
 
 
+def _normalize_terms(normalizer: Normalizer, modality: str):
+    """``(mn, scale, offset)`` with ``normalize(m, x) == (x - mn) * scale + offset``, probed in float64
+    through the normaliser's public API (constant dimensions: scale 0, offset mid-range)."""
+    mn = normalizer.stats[modality][0].to(torch.float64)
+    offset = normalizer.normalize(modality, mn)
+    scale = normalizer.normalize(modality, mn + 1.0) - offset
+    return mn.float(), scale.float(), offset.float()
+
+
+def _denormalize_terms(normalizer: Normalizer, modality: str):
+    """``(lo, scale, mn)`` with ``denormalize(m, y) == (y - lo) * scale + mn`` (probed in float64)."""
+    lo = torch.full_like(normalizer.stats[modality][0], normalizer.ranges[modality][0], dtype=torch.float64)
+    mn = normalizer.denormalize(modality, lo)
+    scale = normalizer.denormalize(modality, lo + 1.0) - mn
+    return lo.float(), scale.float(), mn.float()
+
+
 class NormalizeSensors(TensorDictModuleBase):
-    """Min-max normalisation of the sensor modalities (paper, "Task setting"): raw -> ("normalized", m)."""
+    """Min-max normalisation of the sensor modalities (paper, "Task setting"): raw -> ("normalized", m);
+    the normaliser's map evaluated as (x - min) * scale + lo (two tensor ops per modality)."""
 
     def __init__(self, normalizer: Normalizer, modalities):
         super().__init__()
@@ -62,10 +80,13 @@ class NormalizeSensors(TensorDictModuleBase):
             raise ValueError(f"normalizer: no statistics for modalities {missing}")
         self.in_keys = [SENSOR_KEYS[m] for m in self.modalities]
         self.out_keys = [IO_SOURCE_KEYS[m] for m in self.modalities]
+        self._terms = {m: _normalize_terms(normalizer, m) for m in self.modalities}
 
     def forward(self, td):
         for m, src, dst in zip(self.modalities, self.in_keys, self.out_keys):
-            td.set(dst, self.normalizer.normalize(m, td.get(src).to(torch.float32)))
+            x = td.get(src).to(torch.float32)
+            mn, scale, offset = (v.to(x.device) for v in self._terms[m])
+            td.set(dst, torch.addcmul(offset, x - mn, scale))
         return td
 
 
@@ -84,15 +105,17 @@ class AssembleIO(TensorDictModuleBase):
 
 
 class MotorAction(nn.Module):
-    """Predicted (normalised) motor angles y_IO^Mot -> radians."""
+    """Predicted (normalised) motor angles y_IO^Mot -> radians (the inverse min-max map)."""
 
     def __init__(self, normalizer: Normalizer, layout: Layout):
         super().__init__()
         self.normalizer = normalizer
         (self.start, self.stop), = [(a, b) for m, a, b in layout if m == "motor"]
+        self._terms = _denormalize_terms(normalizer, "motor")
 
     def forward(self, y_io):
-        return self.normalizer.denormalize("motor", y_io[..., self.start:self.stop])
+        lo, scale, mn = (v.to(y_io.device) for v in self._terms)
+        return torch.addcmul(mn, y_io[..., self.start:self.stop] - lo, scale)
 
 
 def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None = None,

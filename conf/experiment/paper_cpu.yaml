@@ -1,0 +1,25 @@
+# @package _global_
+# The paper's data design (4 training mixtures x 2 heats x 4 demos = 32), model sizes (Table I/II: CAE
+# 3 conv 8/16/32, FC 1000, MID 20/30; Cf 30 tau 5, Cs 7 tau 32) and feedback rates (0.8 motor, 0.6 others),
+# with the epochs cut so that collect + train fit in about 90 min on a 2-core CPU (paper: 1,500 CAE and
+# 20,000 MTRNN epochs, see `paper`). Evaluation as in Tables III/IV: 5 trials per condition, trained and
+# untrained mixtures (override eval.ingredients for one table).
+name: paper_cpu
+model:
+  attention: true
+  feedback: {motor: 0.8, torque: 0.6, tactile: 0.6, image: 0.6}
+collect:
+  ingredients: [plain, seaweed, corn, sausage]
+  heats: [180, 190]
+  trials: 4
+  workers: 2
+train:
+  cae_epochs: 40
+  mtrnn_epochs: 3000
+  checkpoint_every: 500
+  log_every: 50
+eval:
+  ingredients: [plain, seaweed, corn, sausage, soy_sauce, red_food_colouring, bamboo_shoots, cheese, minced_meat, spinach]
+  heats: [180, 190]
+  trials: 5
+  workers: 2

@@ -1,0 +1,30 @@
+# @package _global_
+# The README's main job (`make demo`: collect -> train CAE + MTRNN -> evaluate -> report, egg_agent/pipeline.py),
+# sized for <= 20 min on a 2-core CPU: 2 training mixtures x 2 heats x 2 demos, a lighter sim (fewer egg
+# particles, 64 px camera), a short CAE and MTRNN training, and 2 evaluation trials per condition.
+# Same model design as the paper (attention MTRNN, Cf 30 / Cs 7, feedback 0.8 motor / 0.6 others).
+name: quickstart
+env:
+  n_particles: 60
+  image_size: 64
+data:
+  image_size: 64
+model:
+  attention: true
+  cae: {image_size: 64}
+  feedback: {motor: 0.8, torque: 0.6, tactile: 0.6, image: 0.6}
+collect:
+  ingredients: [plain, corn]
+  heats: [180, 190]
+  trials: 2
+  workers: 2
+train:
+  cae_epochs: 20
+  mtrnn_epochs: 1000
+  checkpoint_every: 250
+  log_every: 50
+eval:
+  ingredients: [plain, corn]
+  heats: [180, 190]
+  trials: 2
+  workers: 2

@@ -1,0 +1,575 @@
+"""The privileged scripted expert of the egg-stirring task (the paper's teleoperating human, scripted).
+
+The expert reads the egg's privileged state through :class:`envs.physics.EggPhysics` accessors (per-particle
+doneness, temperature, bottom-heat exposure, bonds/blocks, positions; the turner tip), plans turner-tip
+motions in Cartesian space and solves inverse kinematics (:mod:`envs.ik`) for the 7 target joint angles.
+Its behaviour follows the egg, so its timing differs with heat and ingredient:
+
+====  ==========  ==================================================================================
+id    phase       what the turner does
+====  ==========  ==================================================================================
+0     approach    from the home pose down into the pan
+1     rim         circles along the rim (loosens the edge of the poured egg)
+2     stir        wide face-first sweeps through the thickest part of the still-raw egg (spreads it
+                  into one layer, so every particle meets the hot floor)
+3     flip        once the egg sets: scoops under the hottest / most exposed / most cooked spot and
+                  lifts (relieves bottom heat exposure, turns the top layer down)
+4     cut         when a block grows too long: an edge-first pass across the longest block
+5     return      everything cooked and no block too long: lift and go back to the home pose
+6     hold        at the home pose (the task ends the episode after ``home_hold_steps``)
+====  ==========  ==================================================================================
+
+Per-episode randomness (from the episode seed): initial pause, number of rim circles, sweep speed,
+path jitter, the choice among near-equal targets, and the margins of the decision thresholds.
+
+A motion is a queue of tip waypoints ``(x, y, z, heading)``; ``heading`` is the horizontal direction of
+the blade's face normal (the blade pushes along it; a motion along the blade's edge cuts). Every control
+step the commanded tip moves towards the next waypoint by at most ``speed`` and the heading turns by at
+most ``max_turn``; IK is warm-started from the previous solution, so joint commands are smooth.
+
+``ExpertTransform`` runs the expert inside a TorchRL env (e.g. in collector worker processes): after every
+reset/step it writes ``("expert", "action")`` float32 [7] and ``("expert", "phase")`` int64 [] computed from
+``env.physics``; :func:`expert_policy` copies the former to ``"action"``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from tensordict import TensorDictBase  # noqa: E402
+from torchrl.data import Bounded, Unbounded  # noqa: E402
+from torchrl.envs import Transform  # noqa: E402
+
+from envs import ik  # noqa: E402
+
+_C30, _S30 = math.cos(math.pi / 6), math.sin(math.pi / 6)
+_BLADE_DIR = np.array([_C30, 0.0, -_S30])
+"""Direction (hand frame) from the blade's root to its tip (``turner_blade`` is pitched 30 deg)."""
+_BLADE_CORNERS = np.array([
+    np.array([0.2664, 0.0, -0.033]) + np.array([[_C30, 0, _S30], [0, 1, 0], [-_S30, 0, _C30]]) @ np.array([sx * 0.042, sy * 0.036, sz * 0.0015])
+    - np.array([0.3027, 0.0, -0.054])
+    for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)
+])
+"""Corners of the blade box relative to the ``turner_tip`` site, hand frame (from ``envs/egg.xml``)."""
+_BLADE_SAMPLES = np.array([
+    np.array([0.2664, 0.0, -0.033]) + np.array([[_C30, 0, _S30], [0, 1, 0], [-_S30, 0, _C30]]) @ np.array([sx * 0.042, sy * 0.036, sz * 0.0015])
+    - np.array([0.3027, 0.0, -0.054])
+    for sx in np.linspace(-1, 1, 7) for sy in (-1, 0, 1) for sz in (-1, 1)
+])
+"""Points on the blade (same frame) checked against the pan wall."""
+
+PHASES = ("approach", "rim", "stir", "flip", "cut", "return", "hold")
+PHASE_ID = {name: i for i, name in enumerate(PHASES)}
+
+
+@dataclass
+class ExpertConfig:
+    """Knobs of the scripted expert (lengths in m, angles in rad, times in control steps)."""
+
+    # --- motion ---------------------------------------------------------------------------------
+    speed: float = 0.022
+    """Max tip travel per control step (m) in the pan."""
+    speed_jitter: float = 0.2
+    """Relative per-episode jitter of ``speed``."""
+    transit_speed: float = 0.03
+    """Max tip travel per step while lifted (m)."""
+    max_turn: float = 0.15
+    """Max change of the blade heading per step (rad)."""
+    heading_slack: float = 0.6
+    """Blade headings this close (rad) to the best one count as equally good (the nearest to the current
+    heading is taken: fewer wrist turns)."""
+    max_joint_step: float = 0.1
+    """Max change of any joint command per step (rad): keeps the servo torques under the safety limits."""
+    stir_height: float = 0.007
+    """Tip height above the pan floor while sweeping (m)."""
+    lift_height: float = 0.055
+    """Tip height above the floor when moving between sweeps (m)."""
+    flip_lift: float = 0.04
+    """Tip height above the floor at the end of a scoop (m)."""
+    wall_margin: float = 0.01
+    """Blade points below the rim (plus ``rim_margin``) stay this far inside the pan wall (m)."""
+    rim_margin: float = 0.004
+    """Blade points this far above the rim may reach over the wall (m)."""
+    reach_margin: float = 0.03
+    """Tip targets stay this far inside the pan wall (m): the blade is 7 cm wide."""
+    path_jitter: float = 0.006
+    """Std of the per-waypoint position jitter (m)."""
+    lag_tolerance: float = 0.035
+    """The command waits while the real tip lags further behind it than this (m)."""
+    home_speed: float = 0.09
+    """Max joint travel per step on the way home (rad)."""
+    waypoint_timeout: int = 25
+    """Steps after which an unreached waypoint is dropped."""
+    stuck_steps: int = 4
+    """Steps of lagging behind the command after which the expert lifts the turner and re-plans."""
+    approach_steps: tuple = (6, 12)
+    """Range of the number of steps to go from home into the pan."""
+    start_pause: tuple = (0, 4)
+    """Range of the initial pause (steps) before moving."""
+
+    # --- behaviour ------------------------------------------------------------------------------
+    rim_circles: tuple = (1, 2)
+    """Range of the number of rim circles at the start."""
+    rim_points: int = 14
+    """Waypoints per rim circle."""
+    stir_len: float = 0.14
+    """Length of a stirring sweep (m)."""
+    flip_len: float = 0.07
+    """Length of a scoop (m)."""
+    flip_fraction: float = 0.15
+    """Fraction of egg particles that are set (sticky or cooked) from which on the expert flips."""
+    stir_every: int = 3
+    """In the flip phase, every ``stir_every``-th motion is a sweep through the least cooked part."""
+    cut_block_cm: float = 10.0
+    """Cut the longest block once it is longer than this (cm; the task fails above 15)."""
+    done_block_cm: float = 11.5
+    """Go home only when no block is longer than this (cm)."""
+    cut_block_sticky_cm: float = 30.0
+    """While most egg is still setting (cut pieces re-attach), cut only blocks longer than this (cm)."""
+    cut_cooked_fraction: float = 0.6
+    """Fraction of cooked egg particles from which on blocks are cut at ``cut_block_cm``."""
+    urgent_exposure: float = 0.35
+    """A particle's bottom-heat exposure above which relieving it comes before cutting."""
+    cut_len: float = 0.16
+    """Length of a cutting pass (m)."""
+    done_exposure: float = 0.75
+    """Go home only when no particle's bottom-heat exposure is above this (burn starts at 1.0)."""
+    done_margin: float = 0.02
+    """Go home only when every egg particle's doneness is this much above the cooked threshold."""
+    threshold_jitter: float = 0.1
+    """Relative per-episode jitter of ``cut_block_cm`` and ``flip_fraction``."""
+    give_up_steps: int = 30
+    """Go home at the latest this many steps before the time limit."""
+
+    random_duration: tuple = (180, 360)
+    """Random-motion baseline (``egg_agent.baselines``): range of steps before it goes home."""
+
+    # --- inverse kinematics ---------------------------------------------------------------------
+    ik_iters: int = 40
+    heading_window: tuple = (-1.6, 0.2)
+    """Feasible rotation (rad, about the world z) of the blade from its neutral heading; other headings
+    are taken modulo pi (the blade has two faces) and clipped into this window."""
+
+    def replace(self, **kw) -> ExpertConfig:
+        names = {f.name for f in dataclasses.fields(self)}
+        bad = sorted(set(kw) - names)
+        if bad:
+            raise TypeError(f"unknown ExpertConfig field(s): {bad}; known: {sorted(names)}")
+        return dataclasses.replace(self, **{k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()})
+
+
+def expert_config(overrides: dict | None = None) -> ExpertConfig:
+    return ExpertConfig().replace(**dict(overrides or {}))
+
+
+def _rz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass
+class _Waypoint:
+    xy: np.ndarray
+    clearance: float
+    """Height of the blade's lowest corner above the pan floor (m)."""
+    delta: float
+    """Blade rotation about the world z from the neutral orientation (rad, within ``heading_window``)."""
+    lifted: bool = False
+
+
+@dataclass
+class _Plan:
+    phase: str
+    points: list = field(default_factory=list)
+
+
+class ScriptedExpert:
+    """Privileged scripted expert.  ``reset(physics, seed)`` once per episode, then ``act(physics)`` every
+    control step returns ``(q_target[7], phase_id)``."""
+
+    def __init__(self, cfg: ExpertConfig | None = None):
+        self.cfg = cfg or ExpertConfig()
+        self.rng = np.random.default_rng(0)
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, physics, seed: int, home_qpos=None) -> None:
+        cfg = self.cfg
+        self.rng = rng = np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0xE66]))
+        self.t = 0
+        self.home = np.asarray(physics.cfg.home_qpos if home_qpos is None else home_qpos, float)
+        self.time_limit = int(physics.cfg.time_limit_steps)
+        jit = lambda: 1.0 + cfg.threshold_jitter * rng.uniform(-1, 1)  # noqa: E731
+        self.speed = cfg.speed * (1.0 + cfg.speed_jitter * rng.uniform(-1, 1))
+        self.cut_block_cm = cfg.cut_block_cm * jit()
+        self.flip_fraction = cfg.flip_fraction * jit()
+        self.pause = int(rng.integers(cfg.start_pause[0], cfg.start_pause[1] + 1))
+        self.rim_left = int(rng.integers(cfg.rim_circles[0], cfg.rim_circles[1] + 1))
+        self.rim_dir = 1.0 if rng.uniform() < 0.5 else -1.0
+        self.n_motions = 0
+        self.q_cmd = physics.arm_qpos()
+        c = physics.pan_centre()
+        self.floor_z = float(c[2])
+        self.centre = c[:2].copy()
+        self.radius = physics.pan_radius()
+        self.rim_z = physics.pan_rim_height()
+        # neutral blade orientation: position-only IK at the pan centre
+        self.q_neutral = ik.solve(physics, np.array([c[0], c[1], self.floor_z + 0.02]), None, self.home, iters=200)
+        _, self.R0 = ik.fk(physics, self.q_neutral)
+        b = self.R0 @ _BLADE_DIR  # where the blade tip points (the blade is pitched 30 deg in the hand)
+        self.h0 = math.atan2(b[1], b[0])
+        self.xy_cmd = self.centre.copy()
+        self.clear_cmd = cfg.lift_height
+        self.delta_cmd = 0.0
+        self.plan = _Plan("approach", [])
+        self.wp_steps = 0
+        self.lag_steps = 0
+        self._plan_approach(physics)
+
+    # ------------------------------------------------------------------ geometry helpers
+    def _delta_for(self, heading: float, mod_pi: bool = True, prefer: float | None = None) -> float:
+        """Blade rotation about the world z (clipped into ``heading_window``) that points the blade tip
+        closest to ``heading`` (or its opposite when ``mod_pi``: pushing and cutting work either way).
+        Among candidates within ``heading_slack`` of the best, the one nearest ``prefer`` wins."""
+        lo, hi = self.cfg.heading_window
+        d = _wrap(heading - self.h0)
+        cands = [d, d - 2 * math.pi, d + 2 * math.pi]
+        if mod_pi:
+            cands += [d - math.pi, d + math.pi]
+        clipped = [min(max(dd, lo), hi) for dd in cands]
+        err = np.array([abs(dd - cl) for dd, cl in zip(cands, clipped)])
+        if prefer is None:
+            return clipped[int(np.argmin(err))]
+        ok = np.flatnonzero(err <= err.min() + self.cfg.heading_slack)
+        return clipped[int(min(ok, key=lambda k: abs(clipped[k] - prefer)))]
+
+    def _rot(self, delta: float) -> np.ndarray:
+        return _rz(delta) @ self.R0
+
+    def _tip_z(self, rot: np.ndarray, clearance: float) -> float:
+        """Tip height that puts the blade's lowest corner ``clearance`` above the pan floor."""
+        low = float((_BLADE_CORNERS @ rot.T)[:, 2].min())
+        return self.floor_z + clearance - low
+
+    def _safe_xy(self, xy: np.ndarray, rot: np.ndarray, clearance: float) -> np.ndarray:
+        """Move the tip inwards until no blade corner below the rim is closer than ``wall_margin`` to the
+        pan wall (the blade reaches several cm back from the tip)."""
+        cfg = self.cfg
+        corners = _BLADE_SAMPLES @ rot.T
+        z_tip = self._tip_z(rot, clearance)
+        low = corners[:, 2] + z_tip < self.rim_z + cfg.rim_margin
+        if not low.any():
+            return xy
+        xy = np.asarray(xy, float).copy()
+        lim = self.radius - cfg.wall_margin
+        for _ in range(8):
+            pts = xy + corners[low, :2] - self.centre
+            r = np.hypot(pts[:, 0], pts[:, 1])
+            k = int(np.argmax(r))
+            if r[k] <= lim:
+                break
+            xy -= pts[k] / r[k] * (r[k] - lim + 1e-4)
+        return xy
+
+    def _clip_xy(self, xy: np.ndarray, margin: float | None = None) -> np.ndarray:
+        m = self.cfg.reach_margin if margin is None else margin
+        rel = np.asarray(xy, float) - self.centre
+        r = float(np.hypot(*rel))
+        lim = self.radius - m
+        if r > lim:
+            rel = rel * (lim / r)
+        return self.centre + rel
+
+    def _pt(self, xy, clearance: float, delta: float, lifted: bool = False, jitter: bool = True) -> _Waypoint:
+        xy = np.asarray(xy, float)
+        if jitter and self.cfg.path_jitter > 0:
+            xy = xy + self.rng.normal(0.0, self.cfg.path_jitter, 2)
+        return self._wp(xy, clearance, delta, lifted)
+
+    def _wp(self, xy, clearance: float, delta: float, lifted: bool = False) -> _Waypoint:
+        xy = self._safe_xy(self._clip_xy(xy), self._rot(delta), clearance)
+        return _Waypoint(xy, clearance, delta, lifted)
+
+    def _sweep(self, a, b, delta: float, phase: str, lift_end: float | None = None) -> None:
+        """Lifted transit to ``a``, down, along the floor to ``b`` (optionally lifting at the end)."""
+        cfg = self.cfg
+        a, b = self._clip_xy(a), self._clip_xy(b)
+        pts = []
+        if np.linalg.norm(self.xy_cmd - a) > 0.03 or self.clear_cmd > cfg.stir_height + 0.01:
+            pts.append(self._wp(self.xy_cmd, cfg.lift_height, self.delta_cmd, True))
+            pts.append(self._pt(a, cfg.lift_height, delta, lifted=True))
+        pts.append(self._wp(a, cfg.stir_height, delta))
+        n_mid = max(1, int(np.linalg.norm(b - a) / 0.04))
+        for k in range(1, n_mid + 1):
+            pts.append(self._pt(a + (b - a) * k / n_mid, cfg.stir_height, delta, jitter=k < n_mid))
+        if lift_end is not None:
+            d = (b - a) / max(1e-9, float(np.linalg.norm(b - a)))
+            pts.append(self._wp(b + 0.02 * d, lift_end, delta, True))
+        self.plan = _Plan(phase, pts)
+
+    # ------------------------------------------------------------------ planners
+    def _plan_approach(self, physics) -> None:
+        cfg = self.cfg
+        ang = self.rng.uniform(0, 2 * math.pi)
+        start = self.centre + (self.radius - cfg.reach_margin) * np.array([math.cos(ang), math.sin(ang)])
+        steps = int(self.rng.integers(cfg.approach_steps[0], cfg.approach_steps[1] + 1))
+        rot = self._rot(0.0)
+        q1 = ik.solve(physics, np.array([start[0], start[1], self._tip_z(rot, cfg.lift_height)]), rot,
+                      self.q_neutral, iters=150)
+        self.approach = dict(q0=self.q_cmd.copy(), q1=q1, steps=steps, k=0)
+        self.xy_cmd = start.copy()
+        self.clear_cmd = cfg.lift_height
+        self.delta_cmd = 0.0
+        self.rim_start = ang
+        self.plan = _Plan("approach", [])
+
+    def _plan_rim(self) -> None:
+        cfg = self.cfg
+        r = self.radius - cfg.reach_margin
+        pts = []
+        n = cfg.rim_points
+        for k in range(n + 1):
+            a = self.rim_start + self.rim_dir * 2 * math.pi * k / n
+            xy = self.centre + r * np.array([math.cos(a), math.sin(a)])
+            # blade edge along the rim: the face pushes the egg along it
+            prev = pts[-1].delta if pts else self.delta_cmd
+            pts.append(self._pt(xy, cfg.stir_height, self._delta_for(a + self.rim_dir * math.pi / 2, prefer=prev)))
+        self.rim_left -= 1
+        self.plan = _Plan("rim", pts)
+
+    def _plan_stir(self, physics, phase: str = "stir") -> None:
+        """A sweep through the thickest (or least cooked) part, towards the emptiest side."""
+        cfg = self.cfg
+        pos = physics.particle_pos()
+        inp = physics.in_pan()
+        done = physics.doneness()
+        egg = physics.egg_mask() & inp
+        stacked = egg & ~physics.on_floor(pos)
+        if phase == "stir" and stacked.sum() >= 3:
+            w = stacked.astype(float)
+        else:
+            w = egg * np.clip(physics.cfg.cooked_doneness + 0.05 - done, 0.0, None) + 0.05 * egg
+        w = w * self.rng.uniform(0.5, 1.5, w.shape)
+        if w.sum() <= 0:
+            w = inp.astype(float) + 1e-9
+        tgt = (pos[:, :2] * w[:, None]).sum(0) / w.sum()
+        best, bdir = None, None
+        for k in range(8):  # towards the emptiest of 8 directions (with room inside the pan)
+            ang = 2 * math.pi * k / 8 + self.rng.uniform(-0.2, 0.2)
+            d = np.array([math.cos(ang), math.sin(ang)])
+            end = self._clip_xy(tgt + 0.5 * cfg.stir_len * d)
+            crowd = np.exp(-np.sum((pos[inp, :2] - end) ** 2, 1) / (2 * 0.03**2)).sum()
+            score = crowd - 8.0 * float(np.linalg.norm(end - tgt))
+            if best is None or score < best:
+                best, bdir = score, d
+        a = tgt - 0.5 * cfg.stir_len * bdir
+        b = tgt + 0.5 * cfg.stir_len * bdir
+        # the blade's face across the motion: tip along (or against) the motion
+        self._sweep(a, b, self._delta_for(math.atan2(bdir[1], bdir[0]), prefer=self.delta_cmd), phase)
+
+    def _plan_flip(self, physics) -> None:
+        """Scoop (blade tip first) under the hottest / most exposed / most cooked spot, then lift."""
+        cfg = self.cfg
+        pos = physics.particle_pos()
+        egg = physics.egg_mask() & physics.in_pan()
+        floor = physics.on_floor(pos)
+        score = physics.exposure() + 0.3 * np.clip(physics.doneness(), 0, 1) + 0.002 * physics.temperature()
+        score = np.where(egg & floor, score, -np.inf)
+        if not np.isfinite(score).any():
+            return self._plan_stir(physics, "flip")
+        top = np.argsort(-score)[:5]
+        top = top[np.isfinite(score[top])]
+        tgt = pos[int(self.rng.choice(top)), :2]
+        lo, hi = cfg.heading_window
+        delta = float(self.rng.uniform(lo, hi))
+        ang = self.h0 + delta  # scoop where the blade tip points
+        d = np.array([math.cos(ang), math.sin(ang)])
+        a = tgt - 0.45 * cfg.flip_len * d
+        b = tgt + 0.55 * cfg.flip_len * d
+        self._sweep(a, b, delta, "flip", lift_end=cfg.flip_lift)
+
+    def _plan_cut(self, physics, block) -> None:
+        """Edge-first pass across the block, perpendicular to its longest axis, near its middle."""
+        cfg = self.cfg
+        p = physics.particle_pos()[block.indices, :2]
+        c = p.mean(0)
+        axis = np.linalg.svd(p - c, full_matrices=False)[2][0] if len(p) >= 2 else np.array([1.0, 0.0])
+        proj = (p - c) @ axis
+        c = c + self.rng.uniform(-0.15, 0.15) * float(proj.max() - proj.min()) * axis
+        m = np.array([-axis[1], axis[0]])
+        a = c - 0.5 * cfg.cut_len * m
+        b = c + 0.5 * cfg.cut_len * m
+        # edge first: the blade tip points along the block axis, the edge moves along m
+        self._sweep(a, b, self._delta_for(math.atan2(axis[1], axis[0]), prefer=self.delta_cmd), "cut")
+
+    def _ready_to_finish(self, physics) -> bool:
+        cfg = self.cfg
+        egg = physics.egg_mask() & physics.in_pan()
+        if not egg.any():
+            return True
+        if physics.doneness()[egg].min() < physics.cfg.cooked_doneness + cfg.done_margin:
+            return False
+        if physics.exposure()[egg].max() > cfg.done_exposure:
+            return False
+        return physics.max_block_cm() <= cfg.done_block_cm
+
+    def _next_plan(self, physics) -> None:
+        """Choose the next motion from the egg's state (the expert's decision rule)."""
+        cfg = self.cfg
+        if self.rim_left > 0:
+            return self._plan_rim()
+        if self.time_limit - self.t <= cfg.give_up_steps or self._ready_to_finish(physics):
+            return self._start_return()
+        egg = physics.egg_mask() & physics.in_pan()
+        if not egg.any():
+            return self._start_return()
+        done = physics.doneness()[egg]
+        set_frac = float((done >= physics.cfg.sticky_doneness).mean())
+        cooked_frac = float((done >= physics.cfg.cooked_doneness).mean())
+        self.n_motions += 1
+        if set_frac < self.flip_fraction:
+            return self._plan_stir(physics)
+        # burn risk first: scoop/push the most exposed part (a push moves its whole block)
+        if float(physics.exposure()[egg].max()) > cfg.urgent_exposure:
+            return self._plan_flip(physics)
+        blocks = physics.blocks(min_size=2)
+        limit = self.cut_block_cm if cooked_frac >= cfg.cut_cooked_fraction else cfg.cut_block_sticky_cm
+        if blocks and blocks[0].length_cm > limit:
+            return self._plan_cut(physics, blocks[0])
+        if self.n_motions % cfg.stir_every == 0:
+            return self._plan_stir(physics, "flip")
+        return self._plan_flip(physics)
+
+    def _start_return(self) -> None:
+        self.plan = _Plan("return", [self._wp(self.xy_cmd, self.cfg.lift_height + 0.03, self.delta_cmd, True)])
+
+    # ------------------------------------------------------------------ control step
+    def _home_step(self) -> tuple[np.ndarray, int]:
+        dq = self.home - self.q_cmd
+        n = float(np.abs(dq).max())
+        if n > self.cfg.home_speed:
+            dq = dq * (self.cfg.home_speed / n)
+            self.plan.phase = "home"
+        else:
+            self.plan.phase = "hold"
+        self.q_cmd = self.q_cmd + dq
+        return self.q_cmd.copy(), PHASE_ID["return" if self.plan.phase == "home" else "hold"]
+
+    def act(self, physics) -> tuple[np.ndarray, int]:
+        """Target joint angles (7,) for this control step and the phase id."""
+        cfg = self.cfg
+        self.t += 1
+        if self.t <= self.pause:
+            return self.q_cmd.copy(), PHASE_ID["approach"]
+        if self.plan.phase == "approach":
+            ap = self.approach
+            ap["k"] += 1
+            s = 0.5 - 0.5 * math.cos(math.pi * min(1.0, ap["k"] / ap["steps"]))
+            self.q_cmd = (1 - s) * ap["q0"] + s * ap["q1"]
+            if ap["k"] >= ap["steps"]:
+                self._next_plan(physics)
+            return self.q_cmd.copy(), PHASE_ID["approach"]
+        if self.plan.phase in ("home", "hold"):
+            return self._home_step()
+        if not self.plan.points:
+            if self.plan.phase == "return":
+                return self._home_step()
+            self._next_plan(physics)
+        phase = self.plan.phase
+        wp = self.plan.points[0]
+        rot = self._rot(self.delta_cmd)
+        tip_cmd = np.array([*self.xy_cmd, self._tip_z(rot, self.clear_cmd)])
+        tip_real = physics.turner_tip_pos()
+        self.wp_steps += 1
+        if np.linalg.norm(tip_real - tip_cmd) < cfg.lag_tolerance:
+            self.lag_steps = 0
+            step = cfg.transit_speed if wp.lifted else self.speed
+            cur = np.array([*self.xy_cmd, self.clear_cmd])
+            delta = np.array([*wp.xy, wp.clearance]) - cur
+            dist = float(np.linalg.norm(delta))
+            nxt = np.array([*wp.xy, wp.clearance]) if dist <= step else cur + delta * (step / dist)
+            if dist <= step or self.wp_steps > cfg.waypoint_timeout:
+                self.plan.points.pop(0)
+                self.wp_steps = 0
+            self.xy_cmd, self.clear_cmd = nxt[:2], float(nxt[2])
+        else:
+            self.lag_steps += 1
+            if self.lag_steps > cfg.stuck_steps:
+                # blocked (e.g. pressing on a solid block): take the real tip as the command, lift, re-plan
+                self.xy_cmd = tip_real[:2].copy()
+                self.clear_cmd = min(cfg.lift_height, max(self.clear_cmd, tip_real[2] - self._tip_z(rot, 0.0)))
+                self.plan = _Plan(phase, [self._wp(self.xy_cmd, cfg.lift_height, self.delta_cmd, True)])
+                self.lag_steps = 0
+                self.wp_steps = 0
+                wp = self.plan.points[0]
+        dd = max(-cfg.max_turn, min(cfg.max_turn, wp.delta - self.delta_cmd))
+        self.delta_cmd += dd
+        rot = self._rot(self.delta_cmd)
+        self.xy_cmd = self._safe_xy(self.xy_cmd, rot, self.clear_cmd)
+        tip = np.array([*self.xy_cmd, self._tip_z(rot, self.clear_cmd)])
+        q = ik.solve(physics, tip, rot, self.q_cmd, iters=cfg.ik_iters)
+        self.q_cmd = self.q_cmd + np.clip(q - self.q_cmd, -cfg.max_joint_step, cfg.max_joint_step)
+        return self.q_cmd.copy(), PHASE_ID[phase]
+
+
+# ----------------------------------------------------------------------------------------------------
+# TorchRL glue
+
+
+def expert_policy(td: TensorDictBase) -> TensorDictBase:
+    """A plain policy for collectors: the action is the expert's (computed in the env process)."""
+    return td.set("action", td.get(("expert", "action")).clone())
+
+
+class ExpertTransform(Transform):
+    """Runs :class:`ScriptedExpert` on the parent env's privileged physics after every reset and step and
+    writes ``("expert", "action")`` (float32 [7]) and ``("expert", "phase")`` (int64 []).
+
+    The expert is reseeded at every reset from ``seed_fn(env)`` (default: the base env's ``episode_seed``
+    and episode index), so an episode is a function of the env's seed alone.
+    """
+
+    def __init__(self, cfg: ExpertConfig | None = None):
+        super().__init__(in_keys=[], out_keys=[("expert", "action"), ("expert", "phase")])
+        self.expert = ScriptedExpert(cfg)
+
+    def _base(self):
+        env = self.parent
+        while hasattr(env, "base_env"):
+            env = env.base_env
+        return env
+
+    def _write(self, td: TensorDictBase) -> TensorDictBase:
+        base = self._base()
+        q, phase = self.expert.act(base.physics)
+        td.set(("expert", "action"), torch.as_tensor(q, dtype=torch.float32))
+        td.set(("expert", "phase"), torch.tensor(phase, dtype=torch.int64))
+        return td
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        base = self._base()
+        self.expert.reset(base.physics, seed=base.episode_seed * 1009 + max(0, base.episode_index))
+        return self._write(tensordict_reset)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._write(next_tensordict)
+
+    def transform_observation_spec(self, observation_spec):
+        rng = torch.tensor(self._base().physics.joint_range(), dtype=torch.float32)
+        observation_spec[("expert", "action")] = Bounded(rng[:, 0], rng[:, 1], shape=(7,), dtype=torch.float32)
+        observation_spec[("expert", "phase")] = Unbounded(shape=(), dtype=torch.int64)
+        return observation_spec
+
+
+__all__ = ["PHASES", "PHASE_ID", "ExpertConfig", "expert_config", "ScriptedExpert", "ExpertTransform",
+           "expert_policy"]

@@ -1,0 +1,157 @@
+"""Closed-loop evaluation: the CLI end to end on a tiny checkpoint (table == episode records, arrays,
+figures), the no-attention gate in rollouts, two collector workers, and the rollout safety guard."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tests.test_eval_common import TINY_ENV, TINY_EVAL, tiny_checkpoint
+
+TINY_ENV_CFG = {"n_particles": 12, "time_limit_steps": 6, "render_height": 48, "render_width": 48, "image_size": 32,
+                "min_steps_before_home_end": 2}
+
+
+def _records(run_dir: Path) -> list[dict]:
+    return [json.loads(x) for x in (run_dir / "episodes.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def ckpts(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ckpt")
+    return {"att": tiny_checkpoint(d / "att.pt", attention=True, name="tiny"),
+            "noatt": tiny_checkpoint(d / "noatt.pt", attention=False, name="tiny_noatt")}
+
+
+def test_evaluate_cli_end_to_end(cli, ckpts):
+    r = cli("evaluate", f"eval.checkpoint={ckpts['att']}", *TINY_ENV, *TINY_EVAL, "eval.video=true")
+    assert r.returncode == 0, r.stderr[-3000:]
+    s, run_dir = r.summary, r.run_dir
+    recs = _records(run_dir)
+    assert s["episodes"] == len(recs) == 8
+    # the table matches the records
+    for cond, c in s["by_condition"].items():
+        mine = [x for x in recs if x["condition"] == cond]
+        assert c["trials"] == len(mine) == 2
+        assert c["success"] == sum(x["success"] for x in mine)
+        fails = {}
+        for x in mine:
+            if not x["success"]:
+                for reason in x["reasons"]:
+                    fails[reason] = fails.get(reason, 0) + 1
+        assert c["failures"] == fails
+    assert s["success_rate"] == pytest.approx(sum(x["success"] for x in recs) / len(recs))
+    table = json.loads((run_dir / "table.json").read_text())
+    total = table["rows"][-1]["cells"]["total"]
+    assert (total["success"], total["trials"]) == (sum(x["success"] for x in recs), 8)
+    md = Path(s["table_md"]).read_text()
+    assert "| 180 °C |" in md and "| total |" in md and "plain" in md and "corn" in md
+    # seeds: distinct per trial, far from the demo seeds, the same across conditions
+    assert sorted({x["seed"] for x in recs}) == [1_000_000, 1_000_001]
+    assert s["experiment"] == "tiny" and s["attention"] is True and s["commands_finite"]
+    # per-episode arrays for figures
+    arr = np.load(run_dir / recs[0]["arrays"])
+    T = recs[0]["steps"]
+    assert arr["attention"].shape == (T, 68) and arr["u_cs"].shape == (T, 3) and arr["turner_tip"].shape == (T, 3)
+    assert arr["action"].shape == (T, 7) and np.isfinite(arr["command"]).all()
+    assert not np.allclose(arr["attention"], 1.0)
+    assert "frames_whole" in arr.files
+    # figures + video written and non-empty
+    for name in ("attention_all", "attention_modality", "attention_motor", "pca_cs", "tip_trajectories", "cae_reconstructions"):
+        p = Path(s["figures"][name])
+        assert p.is_file() and p.stat().st_size > 1000, name
+    assert Path(s["figures"]["video"]).stat().st_size > 1000
+    assert (run_dir / "figures" / "index.md").is_file()
+
+
+def test_no_attention_gate_is_all_ones_with_two_workers(cli, ckpts):
+    r = cli("evaluate", f"eval.checkpoint={ckpts['noatt']}", *TINY_ENV, "eval.ingredients=[plain]", "eval.heats=[190]",
+            "eval.trials=3", "eval.workers=2", "eval.figures=false", "eval.progress=false", "eval.arrays_per_condition=3")
+    assert r.returncode == 0, r.stderr[-3000:]
+    recs = _records(r.run_dir)
+    assert len(recs) == 3 and sorted(x["episode"] for x in recs) == [0, 1, 2]
+    for x in recs:
+        assert x["attention_min"] == 1.0 and x["attention_max"] == 1.0
+        assert np.all(np.load(r.run_dir / x["arrays"])["attention"] == 1.0)
+    assert r.summary["attention"] is False and r.summary["workers"] == 2
+
+
+def test_evaluate_bad_checkpoint_is_a_config_error(tmp_path):
+    from egg_agent.commands.evaluate import load_for_eval
+    from egg_agent.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="checkpoint"):
+        load_for_eval(str(tmp_path / "nope"))
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="bad.pt"):
+        load_for_eval(str(bad))
+
+
+# ------------------------------------------------------------------------------------------- safety
+
+
+def _env():
+    from egg_agent.rollout import EpisodeSpec, make_eval_env
+
+    return make_eval_env([EpisodeSpec(0, "plain", 190.0, 1_000_000)], TINY_ENV_CFG, None, {"out_of_range": "hold"})
+
+
+def _step(env, td, action):
+    td = td.clone()
+    td["action"] = action
+    out = env.step(td)
+    return out, out["next"]
+
+
+def test_safety_guard_holds_last_safe_command():
+    env = _env()
+    td = env.reset()
+    q0 = td["observation", "joint_angle"].clone()
+    lo, hi = env.base_env.action_spec.space.low, env.base_env.action_spec.space.high
+    good = torch.clamp(q0 + 0.05, lo, hi)
+    out, nxt = _step(env, td, good)
+    assert torch.allclose(nxt["safety", "command"], good) and not nxt["safety", "event"].any()
+    # NaN prediction -> the last safe command, event recorded
+    out, nxt2 = _step(env, nxt, torch.full((7,), float("nan")))
+    assert torch.allclose(nxt2["safety", "command"], good) and bool(nxt2["safety", "event"][1])
+    # out of the joint limits -> held
+    out, nxt3 = _step(env, nxt2, hi + 1.0)
+    assert torch.allclose(nxt3["safety", "command"], good) and bool(nxt3["safety", "event"][2])
+    assert env.base_env.inner.task.nonfinite_actions == 0  # nothing non-finite reached the sim
+    ctrl = env.base_env.inner.physics.data.ctrl[:7]
+    assert np.allclose(ctrl, good.numpy(), atol=1e-6)
+    env.close()
+
+
+def test_safety_guard_nonfinite_observation_and_torque_stop():
+    env = _env()
+    td = env.reset()
+    inner = env.base_env.inner
+    orig = inner._step
+    calls = {"n": 0}
+
+    def bad_step(t):
+        out = orig(t)
+        calls["n"] += 1
+        if calls["n"] == 1:
+            out.set(("observation", "joint_torque"), torch.full((7,), float("nan")))
+        if calls["n"] == 3:
+            out.set(("observation", "joint_torque"), torch.full((7,), 1e3))
+        return out
+
+    inner._step = bad_step
+    q = td["observation", "joint_angle"].clone()
+    out, n1 = _step(env, td, q)
+    assert torch.isfinite(n1["observation", "joint_torque"]).all()  # the policy never sees NaN
+    assert bool(n1["safety", "event"][0]) is False  # the event is reported on the step that holds
+    out, n2 = _step(env, n1, q + 0.1)
+    assert bool(n2["safety", "event"][0]) and torch.allclose(n2["safety", "command"], q)  # held
+    out, n3 = _step(env, n2, q + 0.1)
+    out, n4 = _step(env, n3, q + 0.2)
+    assert bool(n4["safety", "event"][3]) and torch.allclose(n4["safety", "command"], n3["safety", "command"])
+    env.close()

@@ -1,0 +1,64 @@
+"""``report`` on a real Hydra multirun of two tiny training seeds: evaluates each checkpoint once (cached in
+the job dirs), aggregates mean/sd over seeds, writes the tables, figures and index.md."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tests.test_eval_common import TINY_ENV
+
+REPORT_EVAL = ["eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=2", "eval.progress=false"]
+
+
+@pytest.mark.slow
+def test_report_aggregates_two_seed_multirun(cli, real_logs):
+    tr = cli("train", "+experiment=smoke", "seed=0,1", "-m")
+    assert tr.returncode == 0, tr.stderr[-3000:]
+    sweep = tr.run_dir
+    jobs = sorted(p.parent for p in sweep.glob("*/summary.json"))
+    assert len(jobs) == 2
+
+    rep = cli("report", f"report.path={sweep}", *TINY_ENV, *REPORT_EVAL)
+    assert rep.returncode == 0, rep.stderr[-3000:]
+    s = rep.summary
+    exp = s["experiments"]["smoke"]
+    assert exp["seeds"] == [0, 1] and s["evaluations"] == 2
+    rates = []
+    for job in jobs:
+        evals = list(job.glob("evaluation-*/summary.json"))
+        assert len(evals) == 1
+        es = json.loads(evals[0].read_text())
+        assert es["episodes"] == 2 and es["experiment"] == "smoke"
+        rates.append(es["success_rate"])
+    assert exp["success_rate"]["mean"] == pytest.approx(sum(rates) / 2)
+    assert exp["success_rate"]["n"] == 2
+    md = Path(s["report_md"]).read_text()
+    assert "Ablations side by side" in md and "## smoke" in md and "plain@190" in md
+    index = Path(s["index"]).read_text()
+    assert s["figures"], "no figures"
+    for name, p in s["figures"].items():
+        p = Path(p)
+        assert p.is_file() and p.stat().st_size > 1000, name
+        assert p.name in index
+    # a second report with the same eval settings reuses the cached evaluations
+    rep2 = cli("report", f"report.path={sweep}", *TINY_ENV, *REPORT_EVAL, "report.figures=false")
+    assert rep2.returncode == 0, rep2.stderr[-3000:]
+    assert "evaluating" not in rep2.stderr
+    assert rep2.summary["experiments"]["smoke"]["success_rate"] == exp["success_rate"]
+
+
+def test_report_without_path_is_one_line(tmp_path):
+    from omegaconf import OmegaConf
+
+    from egg_agent.commands import report
+    from egg_agent.errors import ConfigError
+
+    cfg = OmegaConf.create({"report": {"path": None, "figures": False, "evaluate": False, "out": None}})
+    with pytest.raises(ConfigError, match="report.path"):
+        report.run(cfg, tmp_path)
+    cfg.report.path = str(tmp_path)
+    with pytest.raises(ConfigError, match="no train or evaluate run dirs"):
+        report.run(cfg, tmp_path / "out")
