@@ -111,14 +111,42 @@ SHORTHANDS = {"evaluate": {"checkpoint": "eval.checkpoint"}, "report": {"path": 
 POSITIONAL = {"report": "report.path", "evaluate": "eval.checkpoint"}
 
 
+#: Hydra flags that take a value (``--cfg job``)
+VALUE_FLAGS = {"--cfg", "-c", "--package", "-p", "--config-path", "-cp", "--config-name", "-cn", "--config-dir",
+               "-cd", "--experimental-rerun"}
+
+
+def split_flags(args: list[str]) -> tuple[list[str], list[str]]:
+    """Hydra's flags (with their values) apart from the overrides; flags go first on Hydra's command line."""
+    flags, overrides, i = [], [], 0
+    while i < len(args):
+        a = args[i]
+        if a.startswith("-"):
+            flags.append(a)
+            if a in VALUE_FLAGS and i + 1 < len(args):
+                flags.append(args[i + 1])
+                i += 1
+        else:
+            overrides.append(a)
+        i += 1
+    return flags, overrides
+
+
+def quote(value: str) -> str:
+    """Quote a path for Hydra's override grammar (multirun job dirs hold '=' and ',')."""
+    if value[:1] in ("'", '"'):
+        return value
+    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
 def shorthand(command: str, rest: list[str]) -> list[str]:
     out = []
     for i, a in enumerate(rest):
         if i == 0 and command in POSITIONAL and not a.startswith(("-", "+", "~")) and "=" not in a:
-            a = f"{POSITIONAL[command]}={Path(a).expanduser().resolve()}"
+            a = f"{POSITIONAL[command]}={quote(str(Path(a).expanduser().resolve()))}"
         key = a.split("=", 1)[0]
         if "=" in a and key in SHORTHANDS.get(command, {}):
-            a = f"{SHORTHANDS[command][key]}={a.split('=', 1)[1]}"
+            a = f"{SHORTHANDS[command][key]}={quote(a.split('=', 1)[1])}"
         out.append(a)
     return out
 
@@ -133,9 +161,9 @@ def main(argv: list[str] | None = None) -> None:
     if command not in cmds:
         fail(f"unknown command {command!r}; expected one of {', '.join(cmds)}")
     rest = shorthand(command, rest)
-    multirun = any(a in ("-m", "--multirun") for a in rest)
-    info_only = any(a.startswith("--") and a not in ("--multirun",) for a in rest) or "-c" in rest
-    overrides = [a for a in rest if not a.startswith("-")]
+    flags, overrides = split_flags(rest)
+    multirun = any(a in ("-m", "--multirun") for a in flags)
+    info_only = any(a not in ("-m", "--multirun") for a in flags if a.startswith("-"))
     if not info_only:
         prevalidate(command, overrides)
     stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S_%f")
@@ -151,7 +179,7 @@ def main(argv: list[str] | None = None) -> None:
             sweep_dir = a.split("=", 1)[1]
     from egg_agent.app import hydra_entry
 
-    sys.argv = [f"egg_agent {command}", *extra, *rest]
+    sys.argv = [f"egg_agent {command}", *flags, *extra, *overrides]
     hydra_entry()
     if multirun and not info_only and sweep_dir is not None:
         print(f"run dir: {Path(sweep_dir).resolve()}")

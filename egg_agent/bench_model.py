@@ -80,61 +80,100 @@ def dummy_step_td(cfg: ModelConfig, seed: int = 0):
     return TensorDict({"observation": obs, "is_init": torch.ones(1, dtype=torch.bool)}, [])
 
 
-def run_policy_steps(policy, td, steps: int) -> list[float]:
-    """Run ``steps`` policy steps on batch-1 observations carrying the recurrent state; per-step seconds."""
-    times = []
-    state = None
-    for i in range(steps):
+def run_policy_steps(policy, td, steps: int, times: list | None = None, state=None, start: int = 0,
+                     cpu_times: list | None = None):
+    """Run ``steps`` policy steps on batch-1 observations carrying the recurrent state; per-step seconds.
+
+    ``times`` / ``cpu_times`` (lists to append to), ``state`` and ``start`` (the step index; step 0 is
+    an episode start) let a caller interleave several policies in blocks; then the return value is the
+    recurrent state to pass to the next block."""
+    own = times is None
+    times = [] if own else times
+    for i in range(start, start + steps):
         step_td = td.clone(recurse=False)
         step_td["is_init"] = torch.tensor([i == 0])
         if state is not None:
             step_td["mtrnn", "state"] = state
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         out = policy(step_td)
         times.append(time.perf_counter() - t0)
+        if cpu_times is not None:
+            cpu_times.append(time.thread_time() - c0)
         state = out["next", "mtrnn", "state"]
-    return times
+    return times if own else state
 
 
-def policy_step_ms(cfg: ModelConfig | None = None, steps: int = 200, warmup: int = 20, threads: int | None = None) -> dict:
-    """Latency of one policy step (both CAE encoders + attention + MTRNN, batch 1, CPU, inference mode).
+def policy_step_ms(cfg: ModelConfig | None = None, steps: int = 200, warmup: int = 20, threads: int | None = 1,
+                   compare=("fp32",), block: int = 10) -> dict:
+    """Latency of one policy step (both CAE encoders + attention + MTRNN, batch 1, CPU, inference mode)
+    of the DEPLOYED policy (``make_policy(..., inference=True)``: weights as ``cfg.inference_weights``,
+    "int8" by default), and for comparison of the same policy with the ``compare`` weight formats.
 
-    Also reports the weights the step reads (the floor at batch 1: every FC weight is streamed once).
+    Top-level ``median`` / ``p90`` / ``min`` / ``mean`` (ms) and ``weights_read_mb`` are the deployed
+    mode (``inference_weights``); ``compare`` modes are sub-dicts with the same keys (e.g. ``fp32``).
+    ``cpu_median`` (thread CPU ms per step) is less sensitive to other load on the machine than the
+    wall clock. The modes run interleaved in blocks of ``block`` steps, so they see the same load.
+
+    ``threads``: torch intra-op threads for the measurement (default 1: at batch 1 a second thread
+    only adds synchronisation on a small, shared machine; None keeps the current setting).
+    ``weights_read_mb``: bytes of the tensors the deployed step holds (every one is read once per step:
+    the floor at batch 1 is streaming them).
     """
     from egg_agent.modules.policy import build_model, make_policy
+    from egg_agent.modules.quant import weights_bytes
 
     cfg = ModelConfig() if cfg is None else cfg
     torch.manual_seed(0)
     model = build_model(cfg).eval()
-    policy = make_policy(cfg, dummy_normalizer(), model, image_input="image")
+    norm = dummy_normalizer()
+    modes = [cfg.inference_weights, *[m for m in compare if m != cfg.inference_weights]]
+    policies = {m: make_policy(cfg, norm, model, image_input="image", inference=True, inference_weights=m) for m in modes}
     td = dummy_step_td(cfg)
-    enc_bytes = sum(p.numel() * p.element_size() for c in model.caes.values() for p in c.encoder.parameters())
-    rnn_bytes = sum(p.numel() * p.element_size() for p in model.mtrnn.parameters())
+    times = {m: [] for m in modes}
+    cpu = {m: [] for m in modes}
     with num_threads(threads), torch.inference_mode():
-        run_policy_steps(policy, td, warmup)
-        ts = run_policy_steps(policy, td, steps)
-        out = _quantiles(ts)
-        out.update(steps=steps, threads=torch.get_num_threads(), image_size=int(cfg.cae.image_size),
-                   weights_read_mb=(enc_bytes + rnn_bytes) / 1e6)
+        for m in modes:
+            run_policy_steps(policies[m], td, warmup)
+        states = dict.fromkeys(modes)
+        done = 0
+        while done < steps:
+            n = min(block, steps - done)
+            for m in modes:
+                states[m] = run_policy_steps(policies[m], td, n, times[m], states[m], done, cpu[m])
+            done += n
+        res = {}
+        for m in modes:
+            r = _quantiles(times[m])
+            r["cpu_median"] = statistics.median(cpu[m]) * 1e3
+            r["weights_read_mb"] = weights_bytes(policies[m]) / 1e6
+            res[m] = r
+        out = dict(res[modes[0]])
+        out.update(inference_weights=modes[0], steps=steps, threads=torch.get_num_threads(),
+                   image_size=int(cfg.cae.image_size))
+        out.update({m: res[m] for m in modes[1:]})
     return out
 
 
-def _epoch(cell, t_seq, impl) -> tuple[float, float, dict]:
+def _epoch(cell, t_seq, impl) -> tuple[float, float, float, dict]:
     cell.zero_grad(set_to_none=True)
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     loss, _ = mtrnn_loss(cell, t_seq, None, impl)
     loss.backward()
-    dt = time.perf_counter() - t0
-    return dt, float(loss.detach()), {n: p.grad.detach().clone() for n, p in cell.named_parameters()}
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    return dt, dc, float(loss.detach()), {n: p.grad.detach().clone() for n, p in cell.named_parameters()}
 
 
 def mtrnn_epoch_s(episodes: int = 32, steps: int = 500, cfg: ModelConfig | None = None, repeats: int = 3,
-                  plain_threads: int | None = None, ours_threads: int = 1, plain_1thread: bool = True) -> dict:
+                  plain_threads: int | None = None, ours_threads: int | None = 1, plain_1thread: bool = True) -> dict:
     """One MTRNN training epoch (forward + BPTT over ``episodes`` x ``steps``, the paper's sizes by
-    default: 68-dim IO, Cf 30, Cs 7), ours ("fast") vs the plain per-step nn.Linear implementation, on the
-    same weights and data in the same process. ``plain`` runs at ``plain_threads`` (None: the current torch
-    setting), ``plain_1thread`` at one thread; ours at ``ours_threads``. Times are the best of ``repeats``.
-    ``speedup`` is relative to the faster plain variant.
+    default: 68-dim IO, Cf 30, Cs 7), ours ("fast": :mod:`egg_agent.modules.mtrnn_fast`) vs the plain
+    per-step nn.Linear implementation, on the same weights and data in the same process.
+
+    ``plain`` runs at ``plain_threads`` (None: the current torch setting), ours at ``ours_threads``
+    (default 1: the C kernel is single-threaded and the remaining tensor ops are too small to share);
+    ``plain_1thread`` repeats plain at one thread (it is faster than two here). Wall-clock seconds are
+    the best of ``repeats`` (``*_cpu``: process CPU seconds of that kind, less sensitive to other load on
+    the machine). ``speedup`` is relative to the faster plain variant.
     """
     cfg = ModelConfig() if cfg is None else cfg
     torch.manual_seed(0)
@@ -142,19 +181,18 @@ def mtrnn_epoch_s(episodes: int = 32, steps: int = 500, cfg: ModelConfig | None 
     cell = MTRNNCell(layout, cfg.mtrnn, cfg.feedback, attention=cfg.attention)
     t_seq = torch.rand(episodes, steps, layout[-1][2]) * 1.8 - 0.9
     res: dict = {"episodes": episodes, "steps": steps, "io_dim": layout[-1][2]}
-    with num_threads(ours_threads):
-        runs = [_epoch(cell, t_seq, "fast") for _ in range(repeats)]
-        res["ours"] = min(r[0] for r in runs)
-        res["ours_threads"] = torch.get_num_threads()
-        loss_f, grads_f = runs[0][1], runs[0][2]
-    with num_threads(plain_threads):
-        runs = [_epoch(cell, t_seq, "plain") for _ in range(max(1, repeats - 1))]
-        res["plain"] = min(r[0] for r in runs)
-        res["plain_threads"] = torch.get_num_threads()
-        loss_p, grads_p = runs[0][1], runs[0][2]
+
+    def measure(impl, threads, n):
+        with num_threads(threads):
+            runs = [_epoch(cell, t_seq, impl) for _ in range(n)]
+            return min(r[0] for r in runs), min(r[1] for r in runs), runs[0][2], runs[0][3], torch.get_num_threads()
+
+    _epoch(cell, t_seq[:, :8], "fast")  # warm-up (builds the C kernel on first use)
+    res["ours"], res["ours_cpu"], loss_f, grads_f, res["ours_threads"] = measure("fast", ours_threads, repeats)
+    n_plain = max(1, repeats - 1)
+    res["plain"], res["plain_cpu"], loss_p, grads_p, res["plain_threads"] = measure("plain", plain_threads, n_plain)
     if plain_1thread:
-        with num_threads(1):
-            res["plain_1thread"] = min(_epoch(cell, t_seq, "plain")[0] for _ in range(max(1, repeats - 1)))
+        res["plain_1thread"], res["plain_1thread_cpu"], _, _, _ = measure("plain", 1, n_plain)
     res["speedup"] = min(res["plain"], res.get("plain_1thread", res["plain"])) / res["ours"]
     res["loss_diff"] = abs(loss_f - loss_p)
     res["grad_max_abs_diff"] = max(float((grads_f[n] - grads_p[n]).abs().max()) for n in grads_p)
@@ -178,30 +216,33 @@ def write_dummy_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0) 
     return Path(path)
 
 
-def _rss_child(ckpt_path: str, steps: int, threads: int | None) -> dict:
+def _rss_child(ckpt_path: str, steps: int, threads: int | None, inference_weights: str | None = None) -> dict:
     import resource
 
     if threads:
         torch.set_num_threads(threads)
     from egg_agent.modules.policy import load_policy_checkpoint
 
-    policy, _, cfg, _ = load_policy_checkpoint(ckpt_path, image_input="image")
+    policy, _, cfg, _ = load_policy_checkpoint(ckpt_path, image_input="image", inference_weights=inference_weights)
     td = dummy_step_td(cfg)
     with torch.inference_mode():
         ts = run_policy_steps(policy, td, steps)
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     return {"peak_rss_mb": peak_kb / 1024.0, "steps": steps, "step_ms_median": statistics.median(ts) * 1e3,
-            "torchrl_imported": "torchrl" in sys.modules}
+            "inference_weights": inference_weights or cfg.inference_weights, "torchrl_imported": "torchrl" in sys.modules}
 
 
 def policy_peak_rss_mb(checkpoint: str | os.PathLike | None = None, steps: int = 1000, cfg: ModelConfig | None = None,
-                       threads: int | None = 1, timeout: float = 600.0) -> dict:
+                       threads: int | None = 1, timeout: float = 600.0, inference_weights: str | None = None) -> dict:
     """Peak resident memory (MiB) of a fresh process that loads ``checkpoint`` (a dummy one with the
-    paper's sizes when None) and runs ``steps`` policy steps at batch 1."""
+    paper's sizes when None) as the deployed policy (``load_policy_checkpoint``; weights as the
+    checkpoint's ``model.inference_weights`` unless ``inference_weights`` is given) and runs ``steps``
+    policy steps at batch 1."""
     with tempfile.TemporaryDirectory(prefix="egg_bench_") as tmp:
         if checkpoint is None:
             checkpoint = write_dummy_checkpoint(Path(tmp) / "ckpt.pt", cfg)
-        cmd = [sys.executable, "-m", "egg_agent.bench_model", "--rss-child", str(checkpoint), str(steps), str(threads or 0)]
+        cmd = [sys.executable, "-m", "egg_agent.bench_model", "--rss-child", str(checkpoint), str(steps), str(threads or 0),
+               inference_weights or ""]
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parents[1])
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -225,7 +266,7 @@ def run_all(quick: bool = False) -> dict:
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--rss-child":
-        print(json.dumps(_rss_child(argv[1], int(argv[2]), int(argv[3]) or None)))
+        print(json.dumps(_rss_child(argv[1], int(argv[2]), int(argv[3]) or None, (argv[4] if len(argv) > 4 else "") or None)))
         return
     print(json.dumps(run_all(quick="--quick" in argv), indent=2))
 

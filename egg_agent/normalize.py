@@ -74,7 +74,7 @@ class Normalizer:
         out = {}
         for k, (mn, mx) in self.stats.items():
             out[f"{k}.min"], out[f"{k}.max"] = mn, mx
-            out[f"{k}.range"] = torch.tensor(self.ranges[k])
+            out[f"{k}.range"] = torch.tensor(self.ranges[k], dtype=torch.float64)  # exact Python floats
         return out
 
     @classmethod

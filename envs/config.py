@@ -100,6 +100,8 @@ class EnvConfig:
 
     # --- thermodynamics (per nominal second, scaled by cook_speed) --------------------------------
     initial_temp: float = 20.0
+    initial_temp_jitter: float = 4.0
+    """Per-episode uniform offset of the egg's initial temperature (deg C)."""
     ambient_temp: float = 25.0
     floor_transfer: float = 0.02
     """Heat-transfer rate pan floor -> touching particle (1/s)."""
@@ -112,12 +114,16 @@ class EnvConfig:
     hot_spot_sigma: float = 0.05
     rim_cooling: float = 0.10
     """Relative floor-temperature drop at the rim."""
-    heat_jitter: float = 0.02
+    heat_jitter: float = 0.03
     """Relative per-episode jitter of the heat setting."""
     set_temp: float = 62.0
     cook_temp_span: float = 40.0
     cook_rate: float = 0.015
     """Doneness rate (1/s) at set_temp + cook_temp_span; doneness integrates max(0,T-set)/span."""
+    cook_doubling_temp: float = 20.0
+    """The doneness rate doubles every this many deg C above ``cook_ref_temp`` (egg proteins set faster when
+    hotter; this is what makes 190 deg C cook clearly faster than 180)."""
+    cook_ref_temp: float = 120.0
     sticky_doneness: float = 0.25
     """Doneness above which egg is "setting" (sticky, bonds form)."""
     cooked_doneness: float = 0.7

@@ -49,21 +49,31 @@ from torchrl.envs import Transform  # noqa: E402
 
 from envs import ik  # noqa: E402
 
-_C30, _S30 = math.cos(math.pi / 6), math.sin(math.pi / 6)
-_BLADE_DIR = np.array([_C30, 0.0, -_S30])
-"""Direction (hand frame) from the blade's root to its tip (``turner_blade`` is pitched 30 deg)."""
-_BLADE_CORNERS = np.array([
-    np.array([0.2664, 0.0, -0.033]) + np.array([[_C30, 0, _S30], [0, 1, 0], [-_S30, 0, _C30]]) @ np.array([sx * 0.042, sy * 0.036, sz * 0.0015])
-    - np.array([0.3027, 0.0, -0.054])
-    for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)
-])
-"""Corners of the blade box relative to the ``turner_tip`` site, hand frame (from ``envs/egg.xml``)."""
-_BLADE_SAMPLES = np.array([
-    np.array([0.2664, 0.0, -0.033]) + np.array([[_C30, 0, _S30], [0, 1, 0], [-_S30, 0, _C30]]) @ np.array([sx * 0.042, sy * 0.036, sz * 0.0015])
-    - np.array([0.3027, 0.0, -0.054])
-    for sx in np.linspace(-1, 1, 7) for sy in (-1, 0, 1) for sz in (-1, 1)
-])
-"""Points on the blade (same frame) checked against the pan wall."""
+
+def blade_geometry(physics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """From the compiled model: (corners [8, 3], sample points [42, 3], blade direction [3]) of the
+    ``turner_blade`` box in the ``turner_tip`` site's frame (constant: the same body)."""
+    import mujoco
+
+    m, d = physics.model, physics.data
+    gid = mujoco.mj_name2id(m.ptr, mujoco.mjtObj.mjOBJ_GEOM, "turner_blade")
+    sid = mujoco.mj_name2id(m.ptr, mujoco.mjtObj.mjOBJ_SITE, "turner_tip")
+    Rg, pg = d.geom_xmat[gid].reshape(3, 3), d.geom_xpos[gid]
+    Rs, ps = d.site_xmat[sid].reshape(3, 3), d.site_xpos[sid]
+    size = m.geom_size[gid]
+
+    def local(sxs, sys_, szs):
+        pts = np.array([pg + Rg @ (np.array([sx, sy, sz]) * size) for sx in sxs for sy in sys_ for sz in szs])
+        return (pts - ps) @ Rs
+
+    corners = local((-1, 1), (-1, 1), (-1, 1))
+    samples = local(np.linspace(-1, 1, 7), (-1, 0, 1), (-1, 1))
+    # from the blade's root to its tip: towards the site
+    direction = Rs.T @ Rg[:, 0]
+    if (corners.mean(0) @ direction) > 0:
+        direction = -direction
+    return corners, samples, direction
+
 
 PHASES = ("approach", "rim", "stir", "flip", "cut", "return", "hold")
 PHASE_ID = {name: i for i, name in enumerate(PHASES)}
@@ -87,8 +97,8 @@ class ExpertConfig:
     heading is taken: fewer wrist turns)."""
     max_joint_step: float = 0.1
     """Max change of any joint command per step (rad): keeps the servo torques under the safety limits."""
-    stir_height: float = 0.007
-    """Tip height above the pan floor while sweeping (m)."""
+    stir_height: float = 0.003
+    """Height of the blade's lowest corner above the pan floor while sweeping (m)."""
     lift_height: float = 0.055
     """Tip height above the floor when moving between sweeps (m)."""
     flip_lift: float = 0.04
@@ -105,8 +115,12 @@ class ExpertConfig:
     """The command waits while the real tip lags further behind it than this (m)."""
     home_speed: float = 0.09
     """Max joint travel per step on the way home (rad)."""
-    waypoint_timeout: int = 25
+    waypoint_timeout: int = 10
     """Steps after which an unreached waypoint is dropped."""
+    torque_backoff: float = 0.55
+    """Joint torque (fraction of its safety limit) above which the expert eases the turner upwards."""
+    backoff_lift: float = 0.01
+    """Lift per step while easing off (m)."""
     stuck_steps: int = 4
     """Steps of lagging behind the command after which the expert lifts the turner and re-plans."""
     approach_steps: tuple = (6, 12)
@@ -118,11 +132,17 @@ class ExpertConfig:
     rim_circles: tuple = (1, 2)
     """Range of the number of rim circles at the start."""
     rim_points: int = 14
+    rim_margin_in: float = 0.04
+    """Tip distance from the pan wall on the rim circles (m)."""
     """Waypoints per rim circle."""
     stir_len: float = 0.14
     """Length of a stirring sweep (m)."""
     flip_len: float = 0.07
     """Length of a scoop (m)."""
+    scoop_every: int = 4
+    """Every ``scoop_every``-th flip is a scoop with a lift; the others plough on along the floor."""
+    plough_margin: float = 0.06
+    """Ploughing targets stay this far inside the pan wall (m): what the blade pushes must not go over."""
     flip_fraction: float = 0.15
     """Fraction of egg particles that are set (sticky or cooked) from which on the expert flips."""
     stir_every: int = 3
@@ -152,10 +172,23 @@ class ExpertConfig:
     """Random-motion baseline (``egg_agent.baselines``): range of steps before it goes home."""
 
     # --- inverse kinematics ---------------------------------------------------------------------
-    ik_iters: int = 40
-    heading_window: tuple = (-1.6, 0.2)
-    """Feasible rotation (rad, about the world z) of the blade from its neutral heading; other headings
-    are taken modulo pi (the blade has two faces) and clipped into this window."""
+    orient_blade: bool = False
+    """Control the blade's rotation about the vertical too (face across the motion; edge-first cuts).
+    Off: position-only IK, the blade keeps the orientation the arm gives it (robust: no wrist flips)."""
+    ik_iters: int = 15
+    ik_max_step: float = 0.04
+    """Max joint change per IK iteration (rad): keeps the solution on the current arm configuration."""
+    level_rolls: tuple = (0.5, 0.25, 0.0)
+    """Candidate rolls (rad) about the blade axis that level the blade's edge; per blade rotation the
+    largest one the arm reaches is used (measured at every reset, see ``delta_grid``)."""
+    delta_grid: tuple = (-2.4, 1.0, 0.2)
+    """(lo, hi, step) of the blade rotations about the world z (rad, from the neutral orientation) whose
+    reachability is measured at reset by IK over the pan; the widest reachable interval is the heading
+    window; other headings are taken modulo pi (two faces) and clipped into it."""
+    reach_tolerance: float = 0.003
+    """IK position error (m) under which a pose counts as reachable."""
+    ik_fallback_error: float = 0.01
+    """IK position error (m) above which the orientation target is dropped for that step."""
 
     def replace(self, **kw) -> ExpertConfig:
         names = {f.name for f in dataclasses.fields(self)}
@@ -174,6 +207,11 @@ def _rz(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def _rx(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
@@ -184,7 +222,7 @@ class _Waypoint:
     clearance: float
     """Height of the blade's lowest corner above the pan floor (m)."""
     delta: float
-    """Blade rotation about the world z from the neutral orientation (rad, within ``heading_window``)."""
+    """Blade rotation about the world z from the neutral orientation (rad, within the measured window)."""
     lifted: bool = False
 
 
@@ -217,6 +255,8 @@ class ScriptedExpert:
         self.rim_left = int(rng.integers(cfg.rim_circles[0], cfg.rim_circles[1] + 1))
         self.rim_dir = 1.0 if rng.uniform() < 0.5 else -1.0
         self.n_motions = 0
+        self.n_flips = 0
+        self.backoffs = 0
         self.q_cmd = physics.arm_qpos()
         c = physics.pan_centre()
         self.floor_z = float(c[2])
@@ -224,9 +264,12 @@ class ScriptedExpert:
         self.radius = physics.pan_radius()
         self.rim_z = physics.pan_rim_height()
         # neutral blade orientation: position-only IK at the pan centre
+        # blade geometry relative to the tip site, from the compiled model (the turner is one body)
+        self.blade_corners, self.blade_samples, self.blade_dir = blade_geometry(physics)
         self.q_neutral = ik.solve(physics, np.array([c[0], c[1], self.floor_z + 0.02]), None, self.home, iters=200)
         _, self.R0 = ik.fk(physics, self.q_neutral)
-        b = self.R0 @ _BLADE_DIR  # where the blade tip points (the blade is pitched 30 deg in the hand)
+        self._measure_reach(physics)
+        b = self.R0 @ self.blade_dir  # where the blade tip points (the blade is pitched 30 deg in the hand)
         self.h0 = math.atan2(b[1], b[0])
         self.xy_cmd = self.centre.copy()
         self.clear_cmd = cfg.lift_height
@@ -236,12 +279,53 @@ class ScriptedExpert:
         self.lag_steps = 0
         self._plan_approach(physics)
 
+    def _measure_reach(self, physics) -> None:
+        """Which blade rotations (and edge-levelling rolls) the arm reaches over the pan, by IK."""
+        cfg = self.cfg
+        lo, hi, st = cfg.delta_grid
+        self.grid = np.arange(lo, hi + 1e-9, st)
+        self.grid_roll = np.zeros(len(self.grid))
+        ok = np.zeros(len(self.grid), bool)
+        if not cfg.orient_blade:
+            self.window = (float(self.grid[0]), float(self.grid[-1]))
+            return
+        r = 0.6 * (self.radius - cfg.reach_margin)
+        pts = [self.centre, self.centre + [-r, 0.0], self.centre + [r, 0.0], self.centre + [0.0, r],
+               self.centre + [0.0, -r]]
+        for k, dl in enumerate(self.grid):
+            for beta in cfg.level_rolls:
+                rot = _rz(dl) @ self.R0 @ _rx(beta)
+                z = self._tip_z(rot, cfg.stir_height)
+                good = True
+                for p in pts:
+                    _, info = ik.solve(physics, np.array([p[0], p[1], z]), rot, self.q_neutral, iters=60,
+                                       return_info=True)
+                    if info["pos_err"] > cfg.reach_tolerance or info["rot_err"] > 0.05:
+                        good = False
+                        break
+                if good:
+                    ok[k], self.grid_roll[k] = True, beta
+                    break
+        # widest contiguous reachable interval (fallback: the neutral orientation only)
+        best, cur = (0, 0), None
+        for k in range(len(ok) + 1):
+            if k < len(ok) and ok[k]:
+                cur = k if cur is None else cur
+            elif cur is not None:
+                if k - cur > best[1] - best[0]:
+                    best = (cur, k)
+                cur = None
+        if best[1] > best[0]:
+            self.window = (float(self.grid[best[0]]), float(self.grid[best[1] - 1]))
+        else:
+            self.window = (0.0, 0.0)
+
     # ------------------------------------------------------------------ geometry helpers
     def _delta_for(self, heading: float, mod_pi: bool = True, prefer: float | None = None) -> float:
-        """Blade rotation about the world z (clipped into ``heading_window``) that points the blade tip
+        """Blade rotation about the world z (clipped into the measured window) that points the blade tip
         closest to ``heading`` (or its opposite when ``mod_pi``: pushing and cutting work either way).
         Among candidates within ``heading_slack`` of the best, the one nearest ``prefer`` wins."""
-        lo, hi = self.cfg.heading_window
+        lo, hi = self.window
         d = _wrap(heading - self.h0)
         cands = [d, d - 2 * math.pi, d + 2 * math.pi]
         if mod_pi:
@@ -254,18 +338,21 @@ class ScriptedExpert:
         return clipped[int(min(ok, key=lambda k: abs(clipped[k] - prefer)))]
 
     def _rot(self, delta: float) -> np.ndarray:
-        return _rz(delta) @ self.R0
+        """Blade orientation for the rotation ``delta``: the neutral orientation turned about the world z,
+        rolled about the handle by up to ``level_roll`` (levels the blade's edge where the arm can)."""
+        k = int(np.argmin(np.abs(self.grid - delta)))
+        return _rz(delta) @ self.R0 @ _rx(float(self.grid_roll[k]))
 
     def _tip_z(self, rot: np.ndarray, clearance: float) -> float:
         """Tip height that puts the blade's lowest corner ``clearance`` above the pan floor."""
-        low = float((_BLADE_CORNERS @ rot.T)[:, 2].min())
+        low = float((self.blade_corners @ rot.T)[:, 2].min())
         return self.floor_z + clearance - low
 
     def _safe_xy(self, xy: np.ndarray, rot: np.ndarray, clearance: float) -> np.ndarray:
         """Move the tip inwards until no blade corner below the rim is closer than ``wall_margin`` to the
         pan wall (the blade reaches several cm back from the tip)."""
         cfg = self.cfg
-        corners = _BLADE_SAMPLES @ rot.T
+        corners = self.blade_samples @ rot.T
         z_tip = self._tip_z(rot, clearance)
         low = corners[:, 2] + z_tip < self.rim_z + cfg.rim_margin
         if not low.any():
@@ -317,25 +404,58 @@ class ScriptedExpert:
             pts.append(self._wp(b + 0.02 * d, lift_end, delta, True))
         self.plan = _Plan(phase, pts)
 
+    def _on_floor_now(self) -> bool:
+        return self.clear_cmd <= self.cfg.stir_height + 0.01
+
+    def _plough(self, via: list, phase: str) -> None:
+        """Stay on the floor and push along the polyline current -> via[0] -> via[1] ...; the blade turns
+        its face across each segment (either face).  From a lifted turner: descend at the first point."""
+        cfg = self.cfg
+        pts = []
+        cur = self.xy_cmd.copy()
+        prev_delta = self.delta_cmd
+        via = [self._clip_xy(v, cfg.plough_margin) for v in via]
+        if not self._on_floor_now():
+            d0 = via[1] - via[0] if len(via) > 1 else via[0] - cur
+            delta = self._delta_for(math.atan2(d0[1], d0[0]), prefer=prev_delta)
+            pts.append(self._wp(cur, cfg.lift_height, prev_delta, True))
+            pts.append(self._pt(via[0], cfg.lift_height, delta, lifted=True))
+            pts.append(self._wp(via[0], cfg.stir_height, delta))
+            cur, via, prev_delta = via[0], via[1:], delta
+        for v in via:
+            seg = v - cur
+            L = float(np.linalg.norm(seg))
+            if L < 1e-3:
+                continue
+            delta = self._delta_for(math.atan2(seg[1], seg[0]), prefer=prev_delta)
+            n_mid = max(1, int(L / 0.04))
+            for k in range(1, n_mid + 1):
+                pts.append(self._pt(cur + seg * k / n_mid, cfg.stir_height, delta, jitter=k < n_mid))
+            cur, prev_delta = v, delta
+        if not pts:
+            pts.append(self._wp(cur, cfg.stir_height, prev_delta))
+        self.plan = _Plan(phase, pts)
+
     # ------------------------------------------------------------------ planners
     def _plan_approach(self, physics) -> None:
         cfg = self.cfg
         ang = self.rng.uniform(0, 2 * math.pi)
         start = self.centre + (self.radius - cfg.reach_margin) * np.array([math.cos(ang), math.sin(ang)])
         steps = int(self.rng.integers(cfg.approach_steps[0], cfg.approach_steps[1] + 1))
-        rot = self._rot(0.0)
+        d0 = min(max(0.0, self.window[0]), self.window[1])
+        rot = self._rot(d0)
         q1 = ik.solve(physics, np.array([start[0], start[1], self._tip_z(rot, cfg.lift_height)]), rot,
                       self.q_neutral, iters=150)
         self.approach = dict(q0=self.q_cmd.copy(), q1=q1, steps=steps, k=0)
         self.xy_cmd = start.copy()
         self.clear_cmd = cfg.lift_height
-        self.delta_cmd = 0.0
+        self.delta_cmd = d0
         self.rim_start = ang
         self.plan = _Plan("approach", [])
 
     def _plan_rim(self) -> None:
         cfg = self.cfg
-        r = self.radius - cfg.reach_margin
+        r = self.radius - cfg.rim_margin_in
         pts = []
         n = cfg.rim_points
         for k in range(n + 1):
@@ -374,8 +494,8 @@ class ScriptedExpert:
                 best, bdir = score, d
         a = tgt - 0.5 * cfg.stir_len * bdir
         b = tgt + 0.5 * cfg.stir_len * bdir
-        # the blade's face across the motion: tip along (or against) the motion
-        self._sweep(a, b, self._delta_for(math.atan2(bdir[1], bdir[0]), prefer=self.delta_cmd), phase)
+        # the blade's face across the motion (either face); on the floor it ploughs on from where it is
+        self._plough([a, b], phase)
 
     def _plan_flip(self, physics) -> None:
         """Scoop (blade tip first) under the hottest / most exposed / most cooked spot, then lift."""
@@ -390,13 +510,27 @@ class ScriptedExpert:
         top = np.argsort(-score)[:5]
         top = top[np.isfinite(score[top])]
         tgt = pos[int(self.rng.choice(top)), :2]
-        lo, hi = cfg.heading_window
-        delta = float(self.rng.uniform(lo, hi))
-        ang = self.h0 + delta  # scoop where the blade tip points
-        d = np.array([math.cos(ang), math.sin(ang)])
-        a = tgt - 0.45 * cfg.flip_len * d
-        b = tgt + 0.55 * cfg.flip_len * d
-        self._sweep(a, b, delta, "flip", lift_end=cfg.flip_lift)
+        self.n_flips += 1
+        if self.n_flips % cfg.scoop_every == 0:
+            # a real flip: scoop where the blade tip points, from a short run-up, and lift
+            lo, hi = self.window
+            delta = float(self.rng.uniform(lo, hi))
+            ang = self.h0 + delta
+            d = np.array([math.cos(ang), math.sin(ang)])
+            a = tgt - 0.45 * cfg.flip_len * d
+            b = tgt + 0.55 * cfg.flip_len * d
+            return self._sweep(a, b, delta, "flip", lift_end=cfg.flip_lift)
+        # otherwise plough through the target and on (moves everything on the way, whole blocks too)
+        d = tgt - self.xy_cmd
+        dist = float(np.linalg.norm(d))
+        if dist < 0.02 or not self._on_floor_now():
+            ang = self.rng.uniform(0, 2 * math.pi)
+            d = np.array([math.cos(ang), math.sin(ang)])
+            via = [tgt - 0.5 * cfg.flip_len * d, tgt + 0.5 * cfg.flip_len * d]
+        else:
+            d = d / dist
+            via = [tgt + 0.5 * cfg.flip_len * d]
+        self._plough(via, "flip")
 
     def _plan_cut(self, physics, block) -> None:
         """Edge-first pass across the block, perpendicular to its longest axis, near its middle."""
@@ -488,10 +622,16 @@ class ScriptedExpert:
         phase = self.plan.phase
         wp = self.plan.points[0]
         rot = self._rot(self.delta_cmd)
-        tip_cmd = np.array([*self.xy_cmd, self._tip_z(rot, self.clear_cmd)])
+        tip_cmd = ik.fk(physics, self.q_cmd)[0]  # where the servos are driving the tip
         tip_real = physics.turner_tip_pos()
         self.wp_steps += 1
-        if np.linalg.norm(tip_real - tip_cmd) < cfg.lag_tolerance:
+        load = float(np.max(np.abs(physics.joint_torques()) / np.asarray(physics.cfg.torque_limit, float)))
+        if load > cfg.torque_backoff:
+            # pressing too hard (on a pile, against the wall): ease off upwards and wait
+            self.clear_cmd = min(cfg.lift_height, self.clear_cmd + cfg.backoff_lift)
+            self.lag_steps += 1
+            self.backoffs += 1
+        elif np.linalg.norm(tip_real - tip_cmd) < cfg.lag_tolerance:
             self.lag_steps = 0
             step = cfg.transit_speed if wp.lifted else self.speed
             cur = np.array([*self.xy_cmd, self.clear_cmd])
@@ -514,10 +654,18 @@ class ScriptedExpert:
                 wp = self.plan.points[0]
         dd = max(-cfg.max_turn, min(cfg.max_turn, wp.delta - self.delta_cmd))
         self.delta_cmd += dd
-        rot = self._rot(self.delta_cmd)
+        kw = dict(iters=cfg.ik_iters, max_step=cfg.ik_max_step, return_info=True)
+        if cfg.orient_blade:
+            rot = self._rot(self.delta_cmd)
+        else:  # position-only IK: the blade keeps the orientation the arm gives it (no wrist flips)
+            rot = ik.fk(physics, self.q_cmd)[1]
         self.xy_cmd = self._safe_xy(self.xy_cmd, rot, self.clear_cmd)
         tip = np.array([*self.xy_cmd, self._tip_z(rot, self.clear_cmd)])
-        q = ik.solve(physics, tip, rot, self.q_cmd, iters=cfg.ik_iters)
+        # local IK (small steps from the current command: no jumps to another arm configuration)
+        q, info = ik.solve(physics, tip, rot if cfg.orient_blade else None, self.q_cmd, **kw)
+        if cfg.orient_blade and info["pos_err"] > cfg.ik_fallback_error:  # keep at least the position
+            q, info = ik.solve(physics, tip, None, self.q_cmd, **kw)
+        self.last_ik = (float(info["pos_err"]), float(np.abs(q - self.q_cmd).max()))
         self.q_cmd = self.q_cmd + np.clip(q - self.q_cmd, -cfg.max_joint_step, cfg.max_joint_step)
         return self.q_cmd.copy(), PHASE_ID[phase]
 

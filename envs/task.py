@@ -6,7 +6,8 @@ seconds:
 * temperature: ``dT_i = dt [k_f [i on floor] (T_floor(x_i) - T_i) + k_c sum_{j touching} (T_j - T_i)
   + k_a (T_amb - T_i)]`` (``floor_transfer``, ``conduction``, ``air_loss``); the floor field is the heat
   setting with per-episode hot spots and a cooler rim;
-* doneness: ``dd_i = dt * cook_rate * clip((T_i - set_temp) / cook_temp_span, 0, 3)``, monotone in [0, 1];
+* doneness: ``dd_i = dt * cook_rate * clip((T_i - set_temp) / cook_temp_span, 0, 3)
+  * 2^clip((T_i - cook_ref_temp) / cook_doubling_temp, -3, 3)``, monotone in [0, 1];
   raw < ``sticky_doneness`` <= setting (sticky) < ``cooked_doneness`` <= cooked (firm);
 * bottom exposure of a set particle resting on the floor grows with the floor heat
   (``dwell_rate * (T_floor - 150) / (heat_ref - 150)``); being moved by >= ``move_relief_dist`` in a step
@@ -80,7 +81,8 @@ class EggTask(base.Task):
         heat_eff = self.heat * (1.0 + rng.uniform(-cfg.heat_jitter, cfg.heat_jitter))
         done0 = np.where(physics.is_egg, 0.0, 1.0)
         physics.egg = EggState(
-            temperature=cfg.initial_temp + rng.uniform(-1.0, 1.0, n),
+            temperature=cfg.initial_temp + rng.uniform(-cfg.initial_temp_jitter, cfg.initial_temp_jitter)
+            + rng.uniform(-1.0, 1.0, n),
             doneness=done0,
             burn=np.zeros(n),
             exposure=np.zeros(n),
@@ -197,6 +199,7 @@ class EggTask(base.Task):
         dT += cfg.air_loss * (cfg.ambient_temp - T)
         egg.temperature = T + dt * dT
         rate = cfg.cook_rate * np.clip((egg.temperature - cfg.set_temp) / cfg.cook_temp_span, 0.0, 3.0)
+        rate = rate * 2.0 ** np.clip((egg.temperature - cfg.cook_ref_temp) / cfg.cook_doubling_temp, -3.0, 3.0)
         egg.doneness = np.where(physics.is_egg & inp, np.minimum(1.0, egg.doneness + dt * rate), egg.doneness)
         set_ = physics.is_egg & (egg.doneness >= cfg.sticky_doneness + self.ing.sticky_shift)
         moved = np.linalg.norm(pos[:, :2] - egg.last_pos[:, :2], axis=1) >= cfg.move_relief_dist

@@ -10,6 +10,14 @@ from egg_agent.modules.loss import mtrnn_loss, mtrnn_predict
 from egg_agent.modules.mtrnn import MTRNNCell
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
 def _cell(attention=True, bias=True, modalities=None, seed=0):
     torch.manual_seed(seed)
     cfg = ModelConfig(mtrnn=MTRNNConfig(cf_size=10, cs_size=4, bias=bias), attention=attention,
@@ -26,8 +34,11 @@ def _grads(cell, T, mask, impl):
     return loss.detach(), per, {n: p.grad.clone() for n, p in cell.named_parameters()}
 
 
+@pytest.mark.parametrize("backend", ["default", "torch"])
 @pytest.mark.parametrize("attention,bias", [(True, True), (False, True), (True, False)])
-def test_fast_equals_plain(attention, bias):
+def test_fast_equals_plain(attention, bias, backend, monkeypatch):
+    if backend == "torch":
+        monkeypatch.setenv("EGG_AGENT_MTRNN_KERNEL", "python")
     cell = _cell(attention, bias)
     T = torch.rand(5, 40, cell.io_dim) * 1.8 - 0.9
     mask = torch.ones(5, 40, dtype=torch.bool)

@@ -112,7 +112,9 @@ def collect_plan(plan, out_dir, *, workers: int = 1, env_overrides: dict | None 
     return summary
 
 
-def run(cfg: DictConfig, run_dir: Path) -> dict:
+def collect_dataset(cfg: DictConfig, out_dir: Path) -> dict:
+    """The ``collect`` command's work into ``out_dir`` (resumable): plan from ``cfg.collect``, env from
+    ``cfg.env``; returns the summary dict (the train command uses it to build a demo set on demand)."""
     from egg_agent.baselines import expert_plan, random_plan, replay_plan
 
     c = cfg.collect
@@ -120,7 +122,9 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         raise ConfigError(f"collect.mode: expected one of {list(MODES)}, got {c.mode!r}")
     if c.frames_per_worker < 1:
         raise ConfigError(f"collect.frames_per_worker: expected an integer >= 1, got {c.frames_per_worker!r}")
-    from envs import INGREDIENTS
+    if not 0 <= int(cfg.seed) < 1000:
+        raise ConfigError(f"seed: expected 0 <= seed < 1000 for collection (demo seeds are 1000*seed + trial), got {cfg.seed!r}")
+    from envs.ingredients import INGREDIENTS
 
     for ing in c.ingredients:
         if ing not in INGREDIENTS:
@@ -141,8 +145,11 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         if not c.replay_from:
             raise ConfigError("collect.replay_from: expected an expert dataset folder for collect.mode=replay, got null")
         plan = replay_plan(str(c.replay_from), ings, heats, c.trials, cfg.seed, c.replay_seed_offset, c.first_trial)
-    out = Path(c.out) if c.out else run_dir / "dataset"
-    summary = collect_plan(plan, out, workers=c.workers, env_overrides=env_overrides_from(cfg.env),
-                           expert_cfg=expert, images=c.images, show_progress=c.progress,
-                           frames_per_worker=c.frames_per_worker)
-    return summary
+    return collect_plan(plan, Path(out_dir), workers=c.workers, env_overrides=env_overrides_from(cfg.env),
+                        expert_cfg=expert, images=c.images, show_progress=c.progress,
+                        frames_per_worker=c.frames_per_worker)
+
+
+def run(cfg: DictConfig, run_dir: Path) -> dict:
+    out = Path(cfg.collect.out) if cfg.collect.out else run_dir / "dataset"
+    return collect_dataset(cfg, out)

@@ -113,7 +113,8 @@ def run_episodes(schedule, env_cfg: dict, policy_kw: dict, workers: int, chunk: 
     shards = shard(schedule, workers)
     env_fns = [partial(make_eval_env, s, env_cfg, state_sizes, safety, None, threads, expert) for s in shards]
     pol_fn = partial(make_eval_policy, **policy_kw)
-    common = dict(total_frames=-1, split_trajs=False, env_device="cpu", policy_device="cpu", storing_device="cpu")
+    common = dict(total_frames=-1, split_trajs=False, env_device="cpu", policy_device="cpu", storing_device="cpu",
+                  trust_policy=True)
     if workers == 1:
         collector = Collector(env_fns[0], policy_factory=pol_fn, frames_per_batch=int(chunk), **common)
     else:

@@ -1,1 +1,28 @@
-"""Learning modules: CAE, modality attention, MTRNN, policy (paper, Method section)."""
+"""Learning modules (paper, Method section): CAE (Table I), sensor-modality attention (Eqs. 2-4), MTRNN
+(Eqs. 5-10, Table II), the composed policy, and the training loss (Eq. 11) with a fast BPTT.
+
+One concept per file: ``config`` (dataclasses + validation), ``io`` (T[t] layout), ``cae``,
+``attention``, ``mtrnn`` (cell + TensorDict module), ``mtrnn_fast`` / ``mtrnn_ckernel`` (training
+speed), ``loss``, ``policy``. Names below are imported lazily, so ``import egg_agent.modules.config``
+(done by the CLI's config schema) stays light.
+"""
+
+from importlib import import_module
+
+_EXPORTS = {
+    "CAEConfig": "config", "FeedbackConfig": "config", "MTRNNConfig": "config", "ModelConfig": "config",
+    "model_config_from_dict": "config", "validate": "config",
+    "IO_KEY": "io", "IO_SOURCE_KEYS": "io", "assemble_io": "io", "io_layout": "io", "masked_modality_mse": "io",
+    "split_io": "io",
+    "mtrnn_loss": "loss", "mtrnn_predict": "loss",
+    "MTRNN": "mtrnn", "MTRNNCell": "mtrnn", "OUT_KEYS": "mtrnn", "STATE_KEYS": "mtrnn", "plain_sequence": "mtrnn",
+    "EggModel": "policy", "build_model": "policy", "load_policy_checkpoint": "policy", "make_io_module": "policy",
+    "make_policy": "policy",
+}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        return getattr(import_module(f"egg_agent.modules.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'egg_agent.modules' has no attribute {name!r}")

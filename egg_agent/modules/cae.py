@@ -17,7 +17,8 @@ doubles the size exactly, so any image size divisible by 8 works. The latent (MI
 from __future__ import annotations
 
 import torch
-from tensordict.nn import TensorDictModule
+import torch.nn.functional as F
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 
 from egg_agent.modules.config import CAEConfig
@@ -90,3 +91,78 @@ class _Encode(nn.Module):
 def make_encoder_module(cae: CAE, view: str) -> TensorDictModule:
     """``("observation", "image", view)`` [..., 3, S, S] uint8 -> ``("observation", "feature", view)`` [..., MID]."""
     return TensorDictModule(_Encode(cae), in_keys=[("observation", "image", view)], out_keys=[("observation", "feature", view)])
+
+
+class DeployedEncoders(TensorDictModuleBase):
+    """Inference-only encoders of several views in one module (the deployed policy's hot path).
+
+    Same maths as :meth:`CAE.encode` per view, restructured for batch-1 CPU latency:
+
+    - the views' convolutions run as ONE grouped convolution per layer (groups = number of views, the
+      views' kernels stacked along the output channels; channels-last kernels, oneDNN); the
+      uint8 -> [0, 1] scaling is folded into the first layer's kernels;
+    - the encoder FC layers are the compressed copies of :func:`egg_agent.modules.quant.quantize_linear`
+      (``mode`` = ``ModelConfig.inference_weights``; "fp32" keeps them);
+    - no per-view TensorDictModule wrapper (one module call per step).
+
+    The CAEs' own parameters are not referenced (only derived copies), so the module holds exactly the
+    tensors a step reads. ``("observation","image",view)`` -> ``("observation","feature",view)``.
+    """
+
+    def __init__(self, caes: dict[str, CAE], mode: str = "fp32", min_numel: int = 0):
+        super().__init__()
+        from egg_agent.modules.quant import quantize_linear
+
+        self.views = list(caes)
+        if not self.views:
+            raise ValueError("DeployedEncoders: no views")
+        first = caes[self.views[0]]
+        self.image_size, self.feat_shape = first.image_size, first.feat_shape
+        self.mids = [caes[v].mid for v in self.views]
+        self.in_keys = [("observation", "image", v) for v in self.views]
+        self.out_keys = [("observation", "feature", v) for v in self.views]
+        self.mode = mode
+        g = len(self.views)
+        per_view = [[m for m in caes[v].encoder if isinstance(m, nn.Conv2d)] for v in self.views]
+        self._conv_args = []
+        for i, convs in enumerate(zip(*per_view)):
+            c0 = convs[0]
+            if any(c.weight.shape != c0.weight.shape or c.stride != c0.stride or c.padding != c0.padding for c in convs):
+                raise ValueError("DeployedEncoders: the views' CAEs differ in their convolutions")
+            w = torch.cat([c.weight.detach() for c in convs]).to(torch.float32)
+            b = torch.cat([c.bias.detach() for c in convs]).to(torch.float32)
+            self.register_buffer(f"conv{i}_w", w.contiguous(memory_format=torch.channels_last), persistent=False)
+            self.register_buffer(f"conv{i}_b", b.contiguous(), persistent=False)
+            self._conv_args.append((c0.stride, c0.padding))
+        self.register_buffer("conv0_w_u8", (self.conv0_w / 255.0).contiguous(memory_format=torch.channels_last),
+                             persistent=False)
+        self.groups = g
+        heads = []
+        for v in self.views:
+            fcs = [m for m in caes[v].encoder if isinstance(m, nn.Linear)]
+            fc1, fc2 = fcs[0], fcs[1]
+            heads.append(nn.ModuleList([quantize_linear(fc1, mode, min_numel), quantize_linear(fc2, mode, min_numel)]))
+        self.heads = nn.ModuleList(heads)
+
+    def forward(self, td):
+        s = self.image_size
+        imgs = [td.get(k) for k in self.in_keys]
+        want = (3, s, s)
+        for k, x in zip(self.in_keys, imgs):
+            if tuple(x.shape[-3:]) != want:
+                raise ValueError(f"CAE: expected images [..., {want[0]}, {want[1]}, {want[2]}] at {k}, got {tuple(x.shape)}")
+        lead = imgs[0].shape[:-3]
+        u8 = all(x.dtype == torch.uint8 for x in imgs)
+        if not u8:
+            imgs = [to_unit_float(x) for x in imgs]
+        x = imgs[0].reshape(-1, 3, s, s) if len(imgs) == 1 else torch.cat([x.reshape(-1, 3, s, s) for x in imgs], 1)
+        x = x.to(torch.float32)  # NCHW input with channels-last kernels: the fastest variant measured
+        for i, (stride, pad) in enumerate(self._conv_args):
+            w = self.conv0_w_u8 if i == 0 and u8 else getattr(self, f"conv{i}_w")
+            x = torch.relu_(F.conv2d(x, w, getattr(self, f"conv{i}_b"), stride, pad, 1, self.groups))
+        n = x.shape[0]
+        x = x.contiguous().view(n, self.groups, -1)  # NCHW flatten order per view, as nn.Flatten
+        for gi, (key, head, mid) in enumerate(zip(self.out_keys, self.heads, self.mids)):
+            h = torch.relu_(head[0](x[:, gi]))
+            td.set(key, torch.sigmoid(head[1](h)).reshape(*lead, mid))
+        return td

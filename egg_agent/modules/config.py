@@ -24,6 +24,8 @@ SENSOR_DIMS = {"torque": 7, "tactile": 4, "motor": 7}
 CAE_OUTPUT_ACTIVATIONS = ["sigmoid", "relu"]
 #: Where the policy takes image features from: encode the raw images, or read precomputed features.
 IMAGE_INPUTS = ["image", "feature"]
+#: Weight formats of the deployed policy's big matrices (see :mod:`egg_agent.modules.quant`).
+INFERENCE_WEIGHTS = ["fp32", "bf16", "int8"]
 
 
 @dataclass
@@ -75,6 +77,14 @@ class ModelConfig:
     #: "image": the policy runs the CAE encoders on ("observation","image",view); "feature": it reads
     #: precomputed ("observation","feature",view).
     image_input: str = "image"
+    #: Deployment only (``load_policy_checkpoint`` / ``make_policy(..., inference=True)``; never training,
+    #: checkpoints stay fp32): format of the big weight matrices of the deployed policy (the CAE encoder
+    #: FC layers). "int8" = weight-only int8 per output channel (4x fewer bytes; policy step ~4x faster
+    #: at batch 1, feature error ~1e-3, see tests/test_modules_quant.py); "bf16"; "fp32" = unchanged.
+    inference_weights: str = "int8"
+    #: Only nn.Linear layers with at least this many weights are compressed (the 8,192 x 1,000 FC layers;
+    #: the 1,000 x MID FC and the MTRNN matrices are tiny and stay fp32).
+    inference_min_numel: int = 65536
 
 
 def _fail(key: str, expected: str, got: Any) -> None:
@@ -133,6 +143,11 @@ def validate(cfg: Any, prefix: str = "model") -> Any:
         _fail(f"{prefix}.attention", "a boolean", _get(cfg, "attention"))
     if _get(cfg, "image_input") not in IMAGE_INPUTS:
         _fail(f"{prefix}.image_input", f"one of {IMAGE_INPUTS}", _get(cfg, "image_input"))
+    if _get(cfg, "inference_weights") not in INFERENCE_WEIGHTS:
+        _fail(f"{prefix}.inference_weights", f"one of {INFERENCE_WEIGHTS}", _get(cfg, "inference_weights"))
+    v = _get(cfg, "inference_min_numel")
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        _fail(f"{prefix}.inference_min_numel", "an integer >= 0", v)
     return cfg
 
 

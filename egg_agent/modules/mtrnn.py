@@ -29,6 +29,8 @@ mid-episode are correct and both modes give identical outputs.
 
 from __future__ import annotations
 
+import sys
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -115,9 +117,10 @@ def plain_sequence(cell: MTRNNCell, t_seq: torch.Tensor) -> torch.Tensor:
 
 
 def _recurrent_mode_default(default: bool | None) -> bool:
-    from torchrl.modules import recurrent_mode
-
-    rm = recurrent_mode()
+    """torchrl's ``set_recurrent_mode`` state if torchrl is loaded (nobody can have set it otherwise, so
+    a deployed policy does not need to import torchrl), else ``default``."""
+    rnn = sys.modules.get("torchrl.modules.tensordict_module.rnn")
+    rm = rnn.recurrent_mode() if rnn is not None else None
     return bool(default) if rm is None else bool(rm)
 
 

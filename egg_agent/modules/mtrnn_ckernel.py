@@ -1,15 +1,21 @@
 """Optional C kernel for the time loops of :mod:`egg_agent.modules.mtrnn_fast` (Eqs. 2-10 and their BPTT).
 
-The MTRNN's matrices are tiny (68 x 98 at most) and every (episode, step) depends on the previous step,
-so a Python loop is dominated by per-op overhead (~5 us per torch op here). This kernel runs the loops
-in C: per episode row, the forward step of Eqs. 2-10 and the input-gradient recursion of BPTT, as
-matrix-vector products laid out so the compiler vectorises the inner loops. It is plain C (no Python or
-torch headers), compiled with the system C compiler on first use (< 1 s) into a per-user cache, and
-called through ctypes on the tensors' memory. Without a compiler (or with
-``EGG_AGENT_MTRNN_KERNEL=python``) :mod:`mtrnn_fast` falls back to its torch implementation.
+The MTRNN's matrices are tiny (68 x 98 at most) and every step depends on the previous one, so a Python
+loop is dominated by per-op overhead (~5 us per torch op here). This kernel runs the loops in C:
 
-exp/tanh/sigmoid use branch-free Cephes-style float approximations (~1-2 ulp; the same formulas as
-Cephes expf/tanhf) so they vectorise; results agree with torch's to float32 rounding (tested).
+- batch in lanes: 16 episodes are processed together, one per vector lane (GCC/Clang vector
+  extensions), so matrix-vector products are broadcast-FMAs into register accumulators and the
+  softmax over the IO dims needs no horizontal reductions;
+- forward: Eqs. 2-10 per step, storing the activations BPTT needs;
+- backward: the input-gradient recursion, with every weight gradient (a sum over steps of outer
+  products) folded into lane-wise accumulators once per 16-step chunk; no per-step tensors leave C.
+
+exp/tanh/sigmoid use branch-free Cephes expf/tanhf formulas (~1-2 ulp) so they vectorise; denormals are
+flushed inside the kernel. It is plain C (no Python or torch headers), compiled with the system C
+compiler on first use (< 1 s) into ``$EGG_AGENT_CACHE_DIR`` or ``~/.cache/egg_agent/kernels`` (temp dir
+if unwritable; the file name hashes source, flags and CPU flags; written atomically) and called through
+ctypes on the tensors' memory. Without a compiler, on a failed build, or with
+``EGG_AGENT_MTRNN_KERNEL=python``, :mod:`mtrnn_fast` uses its torch implementation (same results).
 """
 
 from __future__ import annotations
@@ -324,10 +330,13 @@ def _cpu_key() -> str:
     return platform.machine() + platform.processor()
 
 
-def _cache_dir() -> Path:
+def _cache_dirs() -> list[Path]:
+    """Where compiled kernels are kept: $EGG_AGENT_CACHE_DIR, else ~/.cache/egg_agent; the temp dir if
+    that is not writable."""
     base = os.environ.get("EGG_AGENT_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "egg_agent")
-    return Path(base) / "kernels"
+    uid = os.getuid() if hasattr(os, "getuid") else 0
+    return [Path(base) / "kernels", Path(tempfile.gettempdir()) / f"egg_agent-kernels-{uid}"]
 
 
 def _compiler() -> str | None:
@@ -339,19 +348,26 @@ def _compiler() -> str | None:
 
 def _compile(cc: str, flags: list[str]) -> Path:
     key = hashlib.sha256("\n".join([C_SOURCE, " ".join(flags), cc, _cpu_key(), sys.platform]).encode()).hexdigest()[:16]
-    out = _cache_dir() / f"mtrnn_{key}.so"
-    if out.exists():
-        return out
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=".build_") as tmp:
-        src = Path(tmp) / "mtrnn.c"
-        src.write_text(C_SOURCE)
-        so = Path(tmp) / "mtrnn.so"
-        proc = subprocess.run([cc, *flags, str(src), "-o", str(so), "-lm"], capture_output=True, text=True, timeout=120)
-        if proc.returncode != 0:
-            raise RuntimeError(f"compiling the MTRNN kernel failed: {proc.stderr.strip()[:300]}")
-        os.replace(so, out)  # atomic; concurrent builders write identical files
-    return out
+    errors = []
+    for folder in _cache_dirs():
+        out = folder / f"mtrnn_{key}.so"
+        if out.exists():
+            return out
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=out.parent, prefix=".build_") as tmp:
+                src = Path(tmp) / "mtrnn.c"
+                src.write_text(C_SOURCE)
+                so = Path(tmp) / "mtrnn.so"
+                proc = subprocess.run([cc, *flags, str(src), "-o", str(so), "-lm"], capture_output=True, text=True,
+                                      timeout=120)
+                if proc.returncode != 0:
+                    raise RuntimeError(f"compiling the MTRNN kernel failed: {proc.stderr.strip()[:300]}")
+                os.replace(so, out)  # atomic; concurrent builders write identical files
+            return out
+        except OSError as err:  # unwritable cache dir: try the next one
+            errors.append(f"{folder}: {err}")
+    raise RuntimeError("; ".join(errors))
 
 
 def _build() -> ctypes.CDLL:

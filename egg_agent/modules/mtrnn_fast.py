@@ -4,8 +4,9 @@ Same maths as :func:`egg_agent.modules.mtrnn.plain_sequence` (the per-step ``nn.
 losses and gradients agree to float32 rounding, tested), restructured for small CPU matrices:
 
 - no autograd graph inside the time loop: the backward pass is written by hand over the stored
-  activations. The loop over t only propagates the *input* gradients (go, gl, gp, gx below); every
-  weight gradient is then one big matmul over all (t, episode) rows;
+  activations. The loop over t only propagates the *input* gradients (go, gl, gp, gx below); the
+  weight gradients are sums of outer products over all (t, episode) rows (one big matmul each in the
+  torch path, chunked lane-wise accumulation in C);
 - the loops run in C (:mod:`egg_agent.modules.mtrnn_ckernel`, compiled on first use) when a C compiler
   is available, else in torch with the weights packed into a few block matrices so that a step is ~15
   tensor ops (``backend_name()`` tells which; ``EGG_AGENT_MTRNN_KERNEL=python`` forces torch).

@@ -20,7 +20,7 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 
-from egg_agent.modules.cae import CAE, make_encoder_module
+from egg_agent.modules.cae import CAE, DeployedEncoders, make_encoder_module
 from egg_agent.modules.config import IMAGE_VIEWS, ModelConfig, model_config_from_dict, validate
 from egg_agent.modules.io import IO_KEY, IO_SOURCE_KEYS, Layout, assemble_io, io_layout
 from egg_agent.modules.mtrnn import MTRNN, OUT_KEYS, MTRNNCell
@@ -119,23 +119,31 @@ class MotorAction(nn.Module):
 
 
 def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None = None,
-                   image_input: str | None = None) -> TensorDictSequential:
+                   image_input: str | None = None, inference: bool = False,
+                   inference_weights: str | None = None) -> TensorDictSequential:
     """normalise -> (CAE encoders) -> T[t]: the part of the policy in front of the MTRNN.
 
     Training can run it on a [B, T] tensordict of demonstrations to get T (``("mtrnn", "input")``).
     ``image_input`` ("image" | "feature", default ``cfg.image_input``): encode
     ``("observation","image",view)`` with the model's CAEs, or read precomputed
     ``("observation","feature",view)``.
+
+    ``inference=True`` (deployment only; the result has no trainable encoder): the views are encoded by
+    one :class:`~egg_agent.modules.cae.DeployedEncoders` whose big FC weights are compressed to
+    ``inference_weights`` (default ``cfg.inference_weights``, see :mod:`egg_agent.modules.quant`).
     """
     image_input = cfg.image_input if image_input is None else image_input
     layout = io_layout(cfg)
     parts: list[TensorDictModuleBase] = [NormalizeSensors(normalizer, [m for m, _, _ in layout])]
     if image_input == "image":
-        for m, _, _ in layout:
-            if m in IMAGE_VIEWS:
-                if model is None:
-                    raise ValueError("make_io_module: image_input='image' needs the model (its CAEs)")
-                parts.append(make_encoder_module(model.caes[IMAGE_VIEWS[m]], IMAGE_VIEWS[m]))
+        views = [IMAGE_VIEWS[m] for m, _, _ in layout if m in IMAGE_VIEWS]
+        if views and model is None:
+            raise ValueError("make_io_module: image_input='image' needs the model (its CAEs)")
+        if views and inference:
+            mode = cfg.inference_weights if inference_weights is None else inference_weights
+            parts.append(DeployedEncoders({v: model.caes[v] for v in views}, mode, int(cfg.inference_min_numel)))
+        else:
+            parts.extend(make_encoder_module(model.caes[v], v) for v in views)
     elif image_input != "feature":
         raise ValueError(f"image_input: expected 'image' or 'feature', got {image_input!r}")
     parts.append(AssembleIO(layout))
@@ -143,41 +151,59 @@ def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | N
 
 
 def make_policy(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None = None,
-                image_input: str | None = None) -> TensorDictSequential:
+                image_input: str | None = None, inference: bool = False,
+                inference_weights: str | None = None) -> TensorDictSequential:
     """The full policy (a new :class:`EggModel` from ``cfg`` when ``model`` is None).
 
     Writes ``"action"`` (radians) and the MTRNN outputs/state keys; needs ``"is_init"`` (InitTracker)
     and the MTRNN primer on the env (``torchrl.modules.utils.get_primers_from_module(policy)``).
+
+    ``inference=False`` (default): the training composition, every weight the model's own fp32
+    parameter. ``inference=True``: the deployed policy -- fused encoders with the big FC weights
+    compressed to ``inference_weights`` (default ``cfg.inference_weights``: "int8"); the MTRNN is the
+    model's own (fp32, shared) and ``model`` is left unchanged. Inference only: do not train it.
     """
     model = build_model(cfg) if model is None else model
-    io = make_io_module(cfg, normalizer, model, image_input)
+    io = make_io_module(cfg, normalizer, model, image_input, inference, inference_weights)
     act = TensorDictModule(MotorAction(normalizer, model.layout), in_keys=[OUT_KEYS["y_io"]], out_keys=[ACTION_KEY])
     return TensorDictSequential(io, model.mtrnn, act)
 
 
-def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_location="cpu"):
+def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_location="cpu",
+                           inference: bool = True, inference_weights: str | None = None):
     """``(policy, model, model_cfg, normalizer)`` from a checkpoint file or an already loaded dict.
+
+    The policy is the deployed one (``make_policy(..., inference=True)``: big CAE FC weights compressed
+    to ``inference_weights``, default ``model_cfg.inference_weights`` = "int8"; ``inference=False`` or
+    ``inference_weights="fp32"`` for the uncompressed policy). ``model`` is always the checkpoint's
+    fp32 model (e.g. for CAE reconstructions or further training).
 
     Checkpoint format (lead's contract): ``{"model": EggModel.state_dict() (or the policy's), "normalizer":
     Normalizer.state_dict(), "config": <resolved config as a dict or JSON string>, ...}``; the model
-    config is ``config["model"]`` (or ``config`` itself if it has no "model" key). Loaded with
-    ``torch.load(weights_only=True)``: nothing is unpickled.
+    config is ``config["model"]`` (or ``config`` itself if it has no "model" key). Files are loaded with
+    ``torch.load(weights_only=True, mmap=True)`` (nothing is unpickled; tensors the policy never reads --
+    the CAE decoders, optimiser state -- are never paged in) and the model is built on the meta device
+    and takes the loaded tensors without copies (``load_state_dict(assign=True)``).
     """
     ckpt = path_or_ckpt
     if not isinstance(ckpt, Mapping):
-        ckpt = torch.load(ckpt, map_location=map_location, weights_only=True)
+        ckpt = torch.load(ckpt, map_location=map_location, weights_only=True, mmap=True)
     conf = ckpt["config"]
     if isinstance(conf, str):
         conf = json.loads(conf)
     model_cfg = model_config_from_dict(conf["model"] if "model" in conf else conf)
     normalizer = Normalizer.from_state_dict(ckpt["normalizer"])
-    model = build_model(model_cfg)
-    policy = make_policy(model_cfg, normalizer, model, image_input)
+    with torch.device("meta"):
+        model = build_model(model_cfg)
     sd = ckpt["model"]
-    own = model.state_dict()
-    if set(sd) == set(own):
-        model.load_state_dict(sd)
-    else:  # a state_dict of the composed policy (it shares the model's parameters)
-        policy.load_state_dict(sd)
+    if set(sd) == set(model.state_dict()):
+        model.load_state_dict(sd, assign=True)
+        policy = None
+    else:  # a state_dict of the (training-composition) policy (it shares the model's parameters)
+        policy = make_policy(model_cfg, normalizer, model, image_input)
+        policy.load_state_dict(sd, assign=True)
     model.eval()
+    if inference or policy is None:
+        policy = make_policy(model_cfg, normalizer, model, image_input, inference=inference,
+                             inference_weights=inference_weights)
     return policy, model, model_cfg, normalizer

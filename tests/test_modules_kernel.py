@@ -1,0 +1,60 @@
+"""The optional C kernel of the fast MTRNN BPTT: it builds where a C compiler exists, agrees with the
+torch fallback, and the fallback is used when the kernel is disabled."""
+
+import shutil
+
+import pytest
+import torch
+
+from egg_agent.modules import mtrnn_ckernel, mtrnn_fast
+from egg_agent.modules.config import ModelConfig, MTRNNConfig
+from egg_agent.modules.io import io_layout
+from egg_agent.modules.loss import mtrnn_loss
+from egg_agent.modules.mtrnn import MTRNNCell
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def _run(cell, T, mask):
+    cell.zero_grad()
+    loss, _ = mtrnn_loss(cell, T, mask, "fast")
+    loss.backward()
+    return loss.detach(), {n: p.grad.clone() for n, p in cell.named_parameters()}
+
+
+@pytest.mark.skipif(not any(shutil.which(c) for c in ("cc", "gcc", "clang")), reason="no C compiler")
+def test_kernel_builds_and_matches_torch_fallback(monkeypatch):
+    assert mtrnn_fast.backend_name() == "c", mtrnn_ckernel.error()
+    torch.manual_seed(0)
+    cfg = ModelConfig(mtrnn=MTRNNConfig(cf_size=9, cs_size=3))
+    cell = MTRNNCell(io_layout(cfg), cfg.mtrnn, cfg.feedback)
+    T = torch.rand(19, 30, 68) * 1.8 - 0.9  # 19 rows: one full lane block and a partial one
+    mask = torch.ones(19, 30, dtype=torch.bool)
+    mask[3, 20:] = False
+    lc, gc = _run(cell, T, mask)
+    monkeypatch.setenv("EGG_AGENT_MTRNN_KERNEL", "python")
+    assert mtrnn_fast.backend_name() == "torch"
+    lt, gt = _run(cell, T, mask)
+    assert abs(lc - lt) < 1e-6
+    for n in gc:
+        torch.testing.assert_close(gc[n], gt[n], atol=1e-5, rtol=1e-4, msg=n)
+
+
+def test_input_gradient_matches_plain():
+    torch.manual_seed(1)
+    cfg = ModelConfig(modalities=["tactile", "motor"], mtrnn=MTRNNConfig(cf_size=5, cs_size=2))
+    cell = MTRNNCell(io_layout(cfg), cfg.mtrnn, cfg.feedback)
+    grads = {}
+    data = torch.rand(3, 12, 11) * 1.8 - 0.9
+    for impl in ("plain", "fast"):
+        T = data.clone().requires_grad_()
+        loss, _ = mtrnn_loss(cell, T, None, impl)
+        loss.backward()
+        grads[impl] = T.grad
+    torch.testing.assert_close(grads["fast"], grads["plain"], atol=1e-6, rtol=1e-4)
