@@ -136,9 +136,13 @@ class ExpertConfig:
     """Tip distance from the pan wall on the rim circles (m)."""
     """Waypoints per rim circle."""
     stir_len: float = 0.14
+    push_spread: float = 0.35
+    """Jitter (rad) of push directions around the blade's face normal (position-only mode)."""
     """Length of a stirring sweep (m)."""
     flip_len: float = 0.07
     """Length of a scoop (m)."""
+    flip_candidates: int = 20
+    """The flip target is drawn among this many most exposed / hottest particles."""
     scoop_every: int = 4
     """Every ``scoop_every``-th flip is a scoop with a lift; the others plough on along the floor."""
     plough_margin: float = 0.06
@@ -404,6 +408,27 @@ class ScriptedExpert:
             pts.append(self._wp(b + 0.02 * d, lift_end, delta, True))
         self.plan = _Plan(phase, pts)
 
+    def _blade_axes(self, physics) -> tuple[np.ndarray, np.ndarray]:
+        """Horizontal unit directions of the blade's face normal and of its edge at the commanded pose."""
+        R = ik.fk(physics, self.q_cmd)[1]
+        out = []
+        for col in (2, 1):
+            v = R[:2, col].copy()
+            n = float(np.linalg.norm(v))
+            out.append(v / n if n > 1e-6 else np.array([1.0, 0.0]))
+        return out[0], out[1]
+
+    def _push_dirs(self, physics, spread: float | None = None) -> list:
+        """Directions in which the blade pushes (face first): +-face normal, jittered."""
+        cfg = self.cfg
+        n, _ = self._blade_axes(physics)
+        sp = cfg.push_spread if spread is None else spread
+        out = []
+        for sgn in (1.0, -1.0):
+            a = math.atan2(sgn * n[1], sgn * n[0]) + float(self.rng.uniform(-sp, sp))
+            out.append(np.array([math.cos(a), math.sin(a)]))
+        return out
+
     def _on_floor_now(self) -> bool:
         return self.clear_cmd <= self.cfg.stir_height + 0.01
 
@@ -414,7 +439,15 @@ class ScriptedExpert:
         pts = []
         cur = self.xy_cmd.copy()
         prev_delta = self.delta_cmd
-        via = [self._clip_xy(v, cfg.plough_margin) for v in via]
+        # a point the blade arrives at moving outwards stays ``plough_margin`` from the wall (what it pushes
+        # must not go over); inward strokes may start right at the rim (they sweep the rim in)
+        clipped, prev = [], cur
+        for v in via:
+            v = np.asarray(v, float)
+            outward = float((v - prev) @ (v - self.centre)) > 0
+            clipped.append(self._clip_xy(v, cfg.plough_margin if outward else cfg.reach_margin))
+            prev = clipped[-1]
+        via = clipped
         if not self._on_floor_now():
             d0 = via[1] - via[0] if len(via) > 1 else via[0] - cur
             delta = self._delta_for(math.atan2(d0[1], d0[0]), prefer=prev_delta)
@@ -484,9 +517,14 @@ class ScriptedExpert:
             w = inp.astype(float) + 1e-9
         tgt = (pos[:, :2] * w[:, None]).sum(0) / w.sum()
         best, bdir = None, None
-        for k in range(8):  # towards the emptiest of 8 directions (with room inside the pan)
-            ang = 2 * math.pi * k / 8 + self.rng.uniform(-0.2, 0.2)
-            d = np.array([math.cos(ang), math.sin(ang)])
+        if cfg.orient_blade:
+            cands = []
+            for k in range(8):
+                ang = 2 * math.pi * k / 8 + self.rng.uniform(-0.2, 0.2)
+                cands.append(np.array([math.cos(ang), math.sin(ang)]))
+        else:
+            cands = self._push_dirs(physics)
+        for d in cands:  # towards the emptiest direction (with room inside the pan)
             end = self._clip_xy(tgt + 0.5 * cfg.stir_len * d)
             crowd = np.exp(-np.sum((pos[inp, :2] - end) ** 2, 1) / (2 * 0.03**2)).sum()
             score = crowd - 8.0 * float(np.linalg.norm(end - tgt))
@@ -507,29 +545,29 @@ class ScriptedExpert:
         score = np.where(egg & floor, score, -np.inf)
         if not np.isfinite(score).any():
             return self._plan_stir(physics, "flip")
-        top = np.argsort(-score)[:5]
+        # pick among the most exposed (not always the very top one: spread the work over the pan)
+        top = np.argsort(-score)[:cfg.flip_candidates]
         top = top[np.isfinite(score[top])]
         tgt = pos[int(self.rng.choice(top)), :2]
         self.n_flips += 1
         if self.n_flips % cfg.scoop_every == 0:
             # a real flip: scoop where the blade tip points, from a short run-up, and lift
             lo, hi = self.window
-            delta = float(self.rng.uniform(lo, hi))
+            delta = float(self.rng.uniform(lo, hi)) if cfg.orient_blade else self.delta_cmd
             ang = self.h0 + delta
             d = np.array([math.cos(ang), math.sin(ang)])
+            if not cfg.orient_blade:
+                d = max(self._push_dirs(physics), key=lambda v: float(v @ (self.centre - tgt)))
             a = tgt - 0.45 * cfg.flip_len * d
             b = tgt + 0.55 * cfg.flip_len * d
             return self._sweep(a, b, delta, "flip", lift_end=cfg.flip_lift)
-        # otherwise plough through the target and on (moves everything on the way, whole blocks too)
-        d = tgt - self.xy_cmd
-        dist = float(np.linalg.norm(d))
-        if dist < 0.02 or not self._on_floor_now():
-            ang = self.rng.uniform(0, 2 * math.pi)
-            d = np.array([math.cos(ang), math.sin(ang)])
-            via = [tgt - 0.5 * cfg.flip_len * d, tgt + 0.5 * cfg.flip_len * d]
-        else:
-            d = d / dist
-            via = [tgt + 0.5 * cfg.flip_len * d]
+        # otherwise plough through the target and on (moves everything on the way, whole blocks too),
+        # face first, towards the pan's inside
+        to_c = self.centre - tgt
+        dirs = self._push_dirs(physics) if not cfg.orient_blade else [d / max(1e-9, float(np.linalg.norm(d))) for d in
+                                                                     [tgt - self.xy_cmd, self.rng.normal(size=2)]]
+        d = max(dirs, key=lambda v: float(v @ to_c) + 0.01 * self.rng.uniform())
+        via = [tgt - 0.5 * cfg.flip_len * d, tgt + 0.5 * cfg.flip_len * d]
         self._plough(via, "flip")
 
     def _plan_cut(self, physics, block) -> None:
@@ -541,6 +579,11 @@ class ScriptedExpert:
         proj = (p - c) @ axis
         c = c + self.rng.uniform(-0.15, 0.15) * float(proj.max() - proj.min()) * axis
         m = np.array([-axis[1], axis[0]])
+        if not cfg.orient_blade:
+            # the blade's edge leads when moving along it: cut along the edge if that crosses the block's
+            # long axis, else plough face-first across the block's middle (cooked bonds are fragile)
+            n, e = self._blade_axes(physics)
+            m = e if abs(float(e @ axis)) < 0.7 else n
         a = c - 0.5 * cfg.cut_len * m
         b = c + 0.5 * cfg.cut_len * m
         # edge first: the blade tip points along the block axis, the edge moves along m

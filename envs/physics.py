@@ -45,6 +45,8 @@ class EggState:
     """Steps until a particle whose bond just broke may bond again."""
     pushed_out: np.ndarray
     floor_params: np.ndarray
+    travel: np.ndarray = None
+    """xy path length (m) a particle has moved since its exposure was last relieved."""
     """Per-episode floor temperature field: [heat_eff, (cx, cy, amp) * hot_spots]."""
 
 

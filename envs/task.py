@@ -10,8 +10,8 @@ seconds:
   * 2^clip((T_i - cook_ref_temp) / cook_doubling_temp, -3, 3)``, monotone in [0, 1];
   raw < ``sticky_doneness`` <= setting (sticky) < ``cooked_doneness`` <= cooked (firm);
 * bottom exposure of a set particle resting on the floor grows with the floor heat
-  (``dwell_rate * (T_floor - 150) / (heat_ref - 150)``); being moved by >= ``move_relief_dist`` in a step
-  (stirred, flipped) removes ``dwell_relief`` of it, lying off the floor lets it decay; burn grows at
+  (``dwell_rate * (T_floor - 150) / (heat_ref - 150)``); being moved by >= ``move_relief_dist`` (path
+  length accumulated over steps: stirred, pushed, flipped) removes ``dwell_relief`` of it, lying off the floor lets it decay; burn grows at
   ``burn_rate * max(0, exposure - burn_exposure)`` and a particle with burn >= 1 is burnt;
 * bonds: touching particles where one is setting (sticky) and the other is not raw bond (a connect
   constraint, spanning forest per block); a bond breaks when stretched beyond ``bond_break_strain_set``
@@ -202,9 +202,14 @@ class EggTask(base.Task):
         rate = rate * 2.0 ** np.clip((egg.temperature - cfg.cook_ref_temp) / cfg.cook_doubling_temp, -3.0, 3.0)
         egg.doneness = np.where(physics.is_egg & inp, np.minimum(1.0, egg.doneness + dt * rate), egg.doneness)
         set_ = physics.is_egg & (egg.doneness >= cfg.sticky_doneness + self.ing.sticky_shift)
-        moved = np.linalg.norm(pos[:, :2] - egg.last_pos[:, :2], axis=1) >= cfg.move_relief_dist
-        if self.step_count <= 1:
-            moved[:] = False
+        # stirring relieves: a particle that has travelled move_relief_dist (cumulative over steps, so a slow
+        # push or a block carried by the turner counts too) since its last relief
+        if egg.travel is None or self.step_count <= 1:
+            egg.travel = np.zeros(len(pos))
+        else:
+            egg.travel = egg.travel + np.linalg.norm(pos[:, :2] - egg.last_pos[:, :2], axis=1)
+        moved = egg.travel >= cfg.move_relief_dist
+        egg.travel = np.where(moved, 0.0, egg.travel)
         heat_fac = np.clip((t_floor - 150.0) / (cfg.heat_ref - 150.0), 0.0, None)
         exp_ = egg.exposure + dt * cfg.dwell_rate * heat_fac * (floor & set_)
         exp_ = np.where(moved, exp_ * (1.0 - cfg.dwell_relief), exp_)

@@ -35,6 +35,10 @@ from torch import nn
 
 #: Largest magnitude of the symmetric int8 code (-127..127; -128 unused so that the grid is symmetric).
 INT8_QMAX = 127
+#: ``_weight_int8pack_mm`` (torch 2.13 CPU) returns garbage or crashes unless the reduction size K is a
+#: multiple of 16 (probed: K = 1000, 1016, 8200 fail at some M, N; 16, 48, 96, 1008, 8192 pass); K is
+#: zero-padded to a multiple of this (8,192 needs no padding).
+INT8_K_MULTIPLE = 32
 
 
 def _int8_kernel_works() -> bool:
@@ -75,6 +79,9 @@ class Int8Linear(nn.Module):
         super().__init__()
         self.in_features, self.out_features = linear.in_features, linear.out_features
         q, s = quantize_int8_per_channel(linear.weight)
+        self.k_padded = -(-self.in_features // INT8_K_MULTIPLE) * INT8_K_MULTIPLE
+        if self.k_padded != self.in_features:  # zero columns: the padded inputs contribute nothing
+            q = torch.nn.functional.pad(q, (0, self.k_padded - self.in_features)).contiguous()
         self.register_buffer("qweight", q, persistent=False)
         self.register_buffer("scale", s, persistent=False)
         self.register_buffer("_unit", torch.ones(self.out_features, dtype=torch.bfloat16), persistent=False)
@@ -85,8 +92,11 @@ class Int8Linear(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lead = x.shape[:-1]
         x2 = x.reshape(-1, self.in_features)
+        if self.k_padded != self.in_features:
+            x2 = torch.nn.functional.pad(x2, (0, self.k_padded - self.in_features))
         if self._kernel:
-            y = torch.ops.aten._weight_int8pack_mm(x2.to(torch.bfloat16), self.qweight, self._unit).to(torch.float32)
+            xb = x2.to(torch.bfloat16).contiguous()
+            y = torch.ops.aten._weight_int8pack_mm(xb, self.qweight, self._unit).to(torch.float32)
             y = y.mul_(self.scale)
         else:  # pragma: no cover - fallback where the kernel is missing (same maths, fp32, slower)
             y = torch.nn.functional.linear(x2.to(torch.float32), self.qweight.to(torch.float32)) * self.scale
