@@ -104,7 +104,7 @@ def run_policy_steps(policy, td, steps: int, times: list | None = None, state=No
 
 
 def policy_step_ms(cfg: ModelConfig | None = None, steps: int = 200, warmup: int = 20, threads: int | None = 1,
-                   compare=("fp32",), block: int = 10) -> dict:
+                   compare=("fp32",), block: int = 50) -> dict:
     """Latency of one policy step (both CAE encoders + attention + MTRNN, batch 1, CPU, inference mode)
     of the DEPLOYED policy (``make_policy(..., inference=True)``: weights as ``cfg.inference_weights``,
     "int8" by default), and for comparison of the same policy with the ``compare`` weight formats.

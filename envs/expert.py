@@ -163,8 +163,10 @@ class ExpertConfig:
     """A particle's bottom-heat exposure above which relieving it comes before cutting."""
     cut_len: float = 0.16
     """Length of a cutting pass (m)."""
-    done_exposure: float = 0.75
-    """Go home only when no particle's bottom-heat exposure is above this (burn starts at 1.0)."""
+    done_burn: float = 0.6
+    """Go home only when no particle's burn, predicted over the way home, exceeds this (burnt at 1.0)."""
+    return_steps: int = 20
+    """Steps the way home takes (for that prediction)."""
     done_margin: float = 0.02
     """Go home only when every egg particle's doneness is this much above the cooked threshold."""
     threshold_jitter: float = 0.1
@@ -479,6 +481,9 @@ class ScriptedExpert:
         rot = self._rot(d0)
         q1 = ik.solve(physics, np.array([start[0], start[1], self._tip_z(rot, cfg.lift_height)]), rot,
                       self.q_neutral, iters=150)
+        # the cosine profile's peak speed is pi/2 x the mean: keep it under max_joint_step
+        span = float(np.abs(q1 - self.q_cmd).max())
+        steps = max(steps, int(math.ceil(0.5 * math.pi * span / cfg.max_joint_step)))
         self.approach = dict(q0=self.q_cmd.copy(), q1=q1, steps=steps, k=0)
         self.xy_cmd = start.copy()
         self.clear_cmd = cfg.lift_height
@@ -596,7 +601,13 @@ class ScriptedExpert:
             return True
         if physics.doneness()[egg].min() < physics.cfg.cooked_doneness + cfg.done_margin:
             return False
-        if physics.exposure()[egg].max() > cfg.done_exposure:
+        # no particle may burn on the way home: predict its burn over the return (exposure keeps growing)
+        pc = physics.cfg
+        dt = pc.control_period_s * pc.cook_speed
+        n = cfg.return_steps
+        expo = physics.exposure()[egg] + n * dt * pc.dwell_rate * 1.5
+        burn = physics.burn()[egg] + n * dt * pc.burn_rate * np.maximum(0.0, expo - pc.burn_exposure)
+        if float(burn.max()) > cfg.done_burn:
             return False
         return physics.max_block_cm() <= cfg.done_block_cm
 
@@ -726,8 +737,8 @@ class ExpertTransform(Transform):
     """Runs :class:`ScriptedExpert` on the parent env's privileged physics after every reset and step and
     writes ``("expert", "action")`` (float32 [7]) and ``("expert", "phase")`` (int64 []).
 
-    The expert is reseeded at every reset from ``seed_fn(env)`` (default: the base env's ``episode_seed``
-    and episode index), so an episode is a function of the env's seed alone.
+    The expert is reseeded at every reset from the base env's ``episode_seed`` (plus ``7919 *`` its episode
+    index), so an episode is a function of the env's seed alone.
     """
 
     def __init__(self, cfg: ExpertConfig | None = None):
@@ -749,7 +760,7 @@ class ExpertTransform(Transform):
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         base = self._base()
-        self.expert.reset(base.physics, seed=base.episode_seed * 1009 + max(0, base.episode_index))
+        self.expert.reset(base.physics, seed=base.episode_seed + 7919 * max(0, base.episode_index))
         return self._write(tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:

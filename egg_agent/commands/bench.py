@@ -20,10 +20,16 @@ from egg_agent.modules.config import model_config_from_dict
 
 def markdown(b: dict) -> str:
     m = b["machine"]
+    p = b["policy_step_ms"]
+    mode = p.get("inference_weights", "fp32")
     rows = [
-        ("policy step, batch 1 (2 CAE encoders + attention + MTRNN), median", f"{b['policy_step_ms']['median']:.2f} ms", "≤ 5 ms"),
-        ("policy step, p90", f"{b['policy_step_ms']['p90']:.2f} ms", ""),
+        (f"policy step, batch 1 (2 CAE encoders + attention + MTRNN), {mode} weights, median",
+         f"{p['median']:.2f} ms", "≤ 5 ms"),
+        (f"policy step, {mode}, p90 (weights read per step)", f"{p['p90']:.2f} ms ({p.get('weights_read_mb', 0):.1f} MB)", ""),
     ]
+    if "fp32" in p:
+        rows.append(("policy step, fp32 weights, median / p90 (weights read)",
+                     f"{p['fp32']['median']:.2f} / {p['fp32']['p90']:.2f} ms ({p['fp32'].get('weights_read_mb', 0):.1f} MB)", ""))
     e = b["mtrnn_epoch_s"]
     rows += [
         (f"MTRNN epoch ({e['episodes']} ep × {e['steps']} steps, {e['io_dim']}-dim IO), ours ({e.get('kernel', '')}, "

@@ -1,0 +1,50 @@
+"""The privileged scripted expert on short episodes (few particles, fast cooking, small images)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torchrl.envs import TransformedEnv
+
+from envs import make_egg_env
+from envs.expert import PHASE_ID, ExpertTransform, ScriptedExpert, expert_policy
+
+SHORT = dict(n_particles=40, cook_speed=2.0, time_limit_steps=250, image_size=32)
+
+
+def test_expert_succeeds_on_a_short_plain_episode():
+    env = TransformedEnv(make_egg_env("plain", 190, seed=0, **SHORT), ExpertTransform())
+    env.set_seed(0)
+    td = env.rollout(SHORT["time_limit_steps"] + 5, expert_policy, break_when_any_done=True)
+    out = env.base_env.last_outcome
+    assert out is not None and out["success"], out
+    assert out["end"] == "home" and out["steps"] < SHORT["time_limit_steps"]
+    phases = set(td.get(("expert", "phase")).tolist())
+    assert {PHASE_ID["rim"], PHASE_ID["stir"], PHASE_ID["flip"], PHASE_ID["return"]} <= phases
+    a = td.get("action")
+    assert a.dtype == torch.float32 and a.shape[-1] == 7 and torch.isfinite(a).all()
+    # smooth joint commands
+    assert float((a[1:] - a[:-1]).abs().max()) <= 0.1 + 1e-5
+    env.close()
+
+
+def _actions(seed: int, steps: int = 25) -> np.ndarray:
+    env = make_egg_env("plain", 180, seed=seed, **SHORT)
+    env.set_seed(seed)
+    td = env.reset()
+    ex = ScriptedExpert()
+    ex.reset(env.physics, seed)
+    out = []
+    for _ in range(steps):
+        q, _ = ex.act(env.physics)
+        out.append(q)
+        td["action"] = torch.as_tensor(q, dtype=torch.float32)
+        td = env.step(td)["next"]
+    env.close()
+    return np.array(out)
+
+
+def test_expert_is_seeded():
+    a, b, c = _actions(3), _actions(3), _actions(4)
+    assert np.array_equal(a, b)
+    assert not np.allclose(a, c)
