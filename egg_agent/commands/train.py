@@ -76,14 +76,39 @@ def make_model_config(cfg: DictConfig, ds: EggDataset):
 def open_data(cfg: DictConfig, which: str, run_dir: Path) -> EggDataset:
     """Build/open a dataset from ``data.paths`` (``which="train"``) or ``data.eval_dirs`` ("eval"); derived
     data (CAE features, normaliser) of this run goes to the run dir, so parallel runs never share it."""
+    data = cfg.data
     if which == "train" and not cfg.data.paths:
-        raise ConfigError("data.paths: expected sim demo datasets (the `collect` command's output) or real-log "
-                          "folders, got none (e.g. +experiment=real_logs, or data.paths=[<collect run dir>/dataset])")
-    built = dataset_from_config(cfg.data, which)
+        data = cfg.data.copy()
+        data.paths = [str(demo_dataset(cfg))]
+    built = dataset_from_config(data, which)
     ds = EggDataset(built.root, cache_dir=run_dir / "data_cache" / which)
     for n in ds.notes:
         note(f"note: {n}")
     return ds
+
+
+def demo_dataset(cfg: DictConfig) -> Path:
+    """The sim demo set for ``data.paths: []``: the ``collect`` command's work for the run's ``collect`` and
+    ``env`` config with ``data.demo_seed``, in ``outputs/datasets/demos-<hash>``. Collected once and shared:
+    concurrent runs (a multirun) wait on a file lock, later runs reuse it, an interrupted one resumes."""
+    import fcntl
+    import hashlib
+
+    from egg_agent.commands.collect import collect_dataset
+
+    sub = cfg.copy()
+    sub.seed = int(cfg.data.demo_seed)
+    key_cfg = {k: v for k, v in to_container(sub.collect).items() if k not in ("progress", "workers", "out", "frames_per_worker")}
+    key = hashlib.sha1(json.dumps({"collect": key_cfg, "env": to_container(sub.env), "seed": sub.seed},
+                                  sort_keys=True).encode()).hexdigest()[:12]
+    out = (Path.cwd() / "outputs" / "datasets" / f"demos-{key}").resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out.parent / f".demos-{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        note(f"demo set: {out} (data.paths is empty: collecting the `collect` config's demos where missing)")
+        s = collect_dataset(sub, out)
+        note(f"demo set: {s['episodes']} episodes, expert success rate {s['success_rate']:.0%}")
+    return out
 
 
 # --------------------------------------------------------------------------------------------------
@@ -164,7 +189,7 @@ class Trainer:
                     opts[v].zero_grad(set_to_none=True)
                     loss.backward()
                     opts[v].step()
-                    total += float(loss) * x.shape[0]
+                    total += float(loss.detach()) * x.shape[0]
                 metrics[v] = total / X.shape[0]
             self.epochs["cae"] = epoch + 1
             if (epoch + 1) % t.log_every == 0 or epoch + 1 == t.cae_epochs:

@@ -49,6 +49,9 @@ class DataConfig:
     batch_episodes: int = 8
     interpolation: str = "area"
     norm: NormConfig = field(default_factory=NormConfig)
+    #: with ``paths`` empty, ``train`` uses the sim demo set of the ``collect`` and ``env`` config, collected
+    #: once (with this seed) into ``outputs/datasets/demos-<hash>`` and shared by every run that asks for it
+    demo_seed: int = 0
 
 
 INTERPOLATIONS = ("area", "linear", "nearest", "cubic")
