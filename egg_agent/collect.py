@@ -23,6 +23,7 @@ Design (why 2 workers give exactly the episodes 1 worker gives):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
@@ -375,7 +376,8 @@ def run_plan(plan: Sequence[EpisodeSpec], on_episode: Callable[[EpisodeSpec, Ten
     in the main process for each complete episode, in completion order."""
     from torchrl.collectors import Collector, MultiSyncCollector
 
-    plan = list(plan)
+    # re-index by position (plans may be concatenated): the env tags steps with this index
+    plan = [dataclasses.replace(s, index=i) for i, s in enumerate(plan)]
     if not plan:
         return
     by_index = {s.index: s for s in plan}

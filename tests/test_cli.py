@@ -55,3 +55,9 @@ def test_smoke_train_from_another_directory(tmp_path, real_logs):
     ck = torch.load(s["checkpoint"], weights_only=True)
     assert ck["stage"] == "done" and "model" in ck and "normalizer" in ck
     assert "530 sensor rows vs 529 image rows" in r.stderr  # the log quirk is reported
+
+
+def test_shorthand_paths_reach_their_nodes(tmp_path):
+    # `evaluate checkpoint=X` -> eval.checkpoint, `report PATH` -> report.path (quoted for Hydra)
+    _one_line_error(run_cli("evaluate", f"checkpoint={tmp_path}/no=such,run", cwd=tmp_path), "no=such,run")
+    _one_line_error(run_cli("report", str(tmp_path / "missing sweep"), cwd=tmp_path), "report.path", "missing sweep")

@@ -167,3 +167,24 @@ def test_killed_collection_resumes(tmp_path):
     assert summary["episodes"] == 3 and summary["resumed"] == n_before
     ds = EggDataset(out)
     assert sorted(e["key"] for e in ds.episodes) == ["plain@190#0", "plain@190#1", "plain@190#2"]
+
+
+@pytest.mark.slow
+def test_baselines_replay_and_random(datasets, tmp_path):
+    from egg_agent.baselines import random_plan, replay_plan
+
+    src = EggDataset(datasets[1][0])
+    plan = replay_plan(src, ["plain"], [190], 1)
+    assert len(plan) == 1 and plan[0].key == "replay:plain@190#0" and plan[0].replay_of == "plain@190#1"
+    rec = src.episodes[_by_key(src)["plain@190#1"]]
+    assert plan[0].seed != rec["seed"]
+    plan += random_plan(["corn"], [180], 1)
+    s = collect_plan(plan, tmp_path / "b", workers=1, env_overrides=TINY, show_progress=False, images=False)
+    assert s["episodes"] == 2
+    ds = EggDataset(tmp_path / "b")
+    k = _by_key(ds)
+    rep = ds.load_episode(k["replay:plain@190#0"])
+    T = min(rep.batch_size[0], len(plan[0].replay_actions))
+    assert torch.equal(rep.get("action")[:T], torch.as_tensor(plan[0].replay_actions[:T], dtype=torch.float32))
+    assert ("observation", "image", "whole") not in rep.keys(include_nested=True)
+    assert ds.episodes[k["random:corn@180#0"]]["mode"] == "random"
