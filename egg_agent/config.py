@@ -45,8 +45,10 @@ class TrainConfig:
     logger: str = "csv"
     #: a previous run dir (or a checkpoint file) to continue from
     resume: Optional[str] = None
-    #: torch intra-op threads for training (1 is fastest for the MTRNN's small matrices here)
+    #: torch intra-op threads for the MTRNN stage (1 is fastest for its small matrices here)
     threads: int = 1
+    #: torch intra-op threads for the CAE and features stages (0: torch's default, all cores)
+    cae_threads: int = 0
     #: use the fused BPTT implementation (identical losses to the plain one, much faster)
     fused: bool = True
     #: number of CAE reconstruction pairs in the PNG grid
@@ -207,6 +209,7 @@ def validate(cfg: DictConfig) -> None:
         _check(s in STAGES, "train.stages", f"a subset of {list(STAGES)}", s)
     for key in ("cae_epochs", "mtrnn_epochs", "checkpoint_every", "log_every", "threads", "cae_batch_size"):
         _check(t[key] >= (0 if key.endswith("epochs") else 1), f"train.{key}", "a positive integer", t[key])
+    _check(t.cae_threads >= 0, "train.cae_threads", "an integer >= 0 (0: all cores)", t.cae_threads)
     for key in ("lr", "cae_lr"):
         _check(t[key] > 0, f"train.{key}", "a positive number", t[key])
     _check(t.logger in LOGGERS, "train.logger", f"one of {list(LOGGERS)}", t.logger)

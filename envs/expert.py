@@ -1,31 +1,35 @@
 """The privileged scripted expert of the egg-stirring task (the paper's teleoperating human, scripted).
 
 The expert reads the egg's privileged state through :class:`envs.physics.EggPhysics` accessors (per-particle
-doneness, temperature, bottom-heat exposure, bonds/blocks, positions; the turner tip), plans turner-tip
-motions in Cartesian space and solves inverse kinematics (:mod:`envs.ik`) for the 7 target joint angles.
-Its behaviour follows the egg, so its timing differs with heat and ingredient:
+doneness, temperature, bottom-heat exposure, burn, bonds/blocks, positions; the turner tip), plans
+turner-tip motions in Cartesian space and solves inverse kinematics (:mod:`envs.ik`) for the 7 target joint
+angles. Its decisions follow the egg, so its timing differs with heat, ingredient and seed:
 
 ====  ==========  ==================================================================================
 id    phase       what the turner does
 ====  ==========  ==================================================================================
 0     approach    from the home pose down into the pan
 1     rim         circles along the rim (loosens the edge of the poured egg)
-2     stir        wide face-first sweeps through the thickest part of the still-raw egg (spreads it
-                  into one layer, so every particle meets the hot floor)
-3     flip        once the egg sets: scoops under the hottest / most exposed / most cooked spot and
-                  lifts (relieves bottom heat exposure, turns the top layer down)
-4     cut         when a block grows too long: an edge-first pass across the longest block
-5     return      everything cooked and no block too long: lift and go back to the home pose
+2     stir        while the egg is raw: sweeps through the thickest (stacked) part towards the emptiest
+                  side, so every particle meets the hot floor
+3     flip        once the egg sets: ploughs through the most exposed / hottest / most cooked spots,
+                  face first, towards the pan's inside (moves them off their hot spot); every
+                  ``scoop_every``-th one is a scoop with a lift
+4     cut         when a block grows too long (``cut_block_cm`` once mostly cooked): a pass across the
+                  longest block near its middle, edge first where the blade's edge crosses it
+5     return      everything cooked (doneness >= cooked + margin), no block longer than
+                  ``done_block_cm`` and no burn predicted on the way home: lift and go home
 6     hold        at the home pose (the task ends the episode after ``home_hold_steps``)
 ====  ==========  ==================================================================================
 
-Per-episode randomness (from the episode seed): initial pause, number of rim circles, sweep speed,
-path jitter, the choice among near-equal targets, and the margins of the decision thresholds.
+Safety: blade points below the rim stay inside the pan wall (blade geometry read from the compiled model),
+joint commands change by at most ``max_joint_step`` per step, IK is local (small steps from the current
+command: no jumps between arm configurations), and the expert eases off upwards when a joint torque nears
+its safety limit. By default the IK is position-only (``orient_blade=False``): the blade keeps the
+orientation the arm gives it and the planner pushes along the blade's current face normal.
 
-A motion is a queue of tip waypoints ``(x, y, z, heading)``; ``heading`` is the horizontal direction of
-the blade's face normal (the blade pushes along it; a motion along the blade's edge cuts). Every control
-step the commanded tip moves towards the next waypoint by at most ``speed`` and the heading turns by at
-most ``max_turn``; IK is warm-started from the previous solution, so joint commands are smooth.
+Per-episode randomness (from the episode seed): initial pause, number and direction of rim circles, sweep
+speed, path jitter, the choice among near-equal targets, the margins of the decision thresholds.
 
 ``ExpertTransform`` runs the expert inside a TorchRL env (e.g. in collector worker processes): after every
 reset/step it writes ``("expert", "action")`` float32 [7] and ``("expert", "phase")`` int64 [] computed from

@@ -19,7 +19,7 @@ collect:
   trials: 2
   workers: 2
 train:
-  cae_epochs: 20
+  cae_epochs: 8
   mtrnn_epochs: 1000
   checkpoint_every: 250
   log_every: 50

@@ -348,7 +348,6 @@ def write_reconstruction_grid(cae, frames: torch.Tensor, n: int, path: Path) -> 
 
 def run(cfg: DictConfig, run_dir: Path) -> dict:
     t = cfg.train
-    torch.set_num_threads(int(t.threads))
     resume = ckpt_io.load(t.resume) if t.resume else None
     gen = seed_everything(int(cfg.seed))
     t0 = time.time()
@@ -367,9 +366,11 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
 
     trainer = Trainer(cfg, run_dir, ds, model, model_cfg, norm, gen, resume)
     stages = [s for s in ("cae", "features", "mtrnn") if s in t.stages]
+    default_threads = torch.get_num_threads()
     for stage in stages:
         if stage in trainer.done and not (stage == "features" and trainer.image_views()):
             continue
+        torch.set_num_threads(int(t.threads) if stage == "mtrnn" else int(t.cae_threads) or default_threads)
         getattr(trainer, f"stage_{stage}")()
     final = trainer.save("done", 0, {}, final=True)
     trainer.save("done", 0, {})
