@@ -138,7 +138,7 @@ class RandomSmoothActor(ScriptedExpert):
         r = self.radius - self.cfg.reach_margin
         pa = self.centre + r * math.sqrt(self.rng.uniform()) * np.array(self._unit())
         pb = self.centre + r * math.sqrt(self.rng.uniform()) * np.array(self._unit())
-        lo, hi = self.cfg.heading_window
+        lo, hi = self.window
         self._sweep(pa, pb, float(self.rng.uniform(lo, hi)), "stir",
                     lift_end=float(self.rng.uniform(0.0, self.cfg.flip_lift)) if self.rng.uniform() < 0.3 else None)
 
@@ -189,6 +189,7 @@ class ScheduledEggEnv(EnvBase):
     def __init__(self, schedule: Sequence[EpisodeSpec], env_overrides: dict | None = None,
                  expert_cfg: ExpertConfig | None = None):
         super().__init__(device="cpu", batch_size=torch.Size([]))
+        self._ppid = os.getppid()  # a collector worker whose parent died (killed collection) exits
         self.schedule = list(schedule)
         self.pos = 0
         self.env_overrides = dict(env_overrides or {})
@@ -273,6 +274,8 @@ class ScheduledEggEnv(EnvBase):
         return self._pack(obs, q, phase, spec.index, None, False, False, False).exclude("reward")
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if os.getppid() != self._ppid:  # orphaned worker of a killed collection: stop at once
+            os._exit(1)
         spec = self.spec_now
         if spec is None:  # idle: a cheap one-step dummy episode
             return self._pack(self._zero_obs, self._last_q if getattr(self, "_last_q", None) is not None else np.zeros(7),
@@ -392,6 +395,13 @@ def run_plan(plan: Sequence[EpisodeSpec], on_episode: Callable[[EpisodeSpec, Ten
                                        total_frames=-1, cat_results="stack")
     pending: dict[int, list[TensorDict]] = {}
     remaining = set(by_index)
+
+    def _term(signum, frame):  # SIGTERM: shut the workers down like Ctrl-C does
+        raise KeyboardInterrupt
+
+    import signal
+
+    old_term = signal.signal(signal.SIGTERM, _term) if threading_main() else None
     try:
         for batch in collector:
             rows = batch.reshape(-1) if batch.batch_dims > 1 else batch
@@ -422,6 +432,14 @@ def run_plan(plan: Sequence[EpisodeSpec], on_episode: Callable[[EpisodeSpec, Ten
                 break
     finally:
         collector.shutdown()
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 def summarize_outcomes(entries: Iterable[dict]) -> dict:

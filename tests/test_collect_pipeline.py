@@ -188,3 +188,5 @@ def test_baselines_replay_and_random(datasets, tmp_path):
     assert torch.equal(rep.get("action")[:T], torch.as_tensor(plan[0].replay_actions[:T], dtype=torch.float32))
     assert ("observation", "image", "whole") not in rep.keys(include_nested=True)
     assert ds.episodes[k["random:corn@180#0"]]["mode"] == "random"
+    for e in ds.episodes:
+        assert "error" not in e["outcome"]["reasons"], e
