@@ -216,6 +216,8 @@ def validate(cfg: DictConfig) -> None:
     c = cfg.collect
     _check(c.trials >= 1, "collect.trials", "an integer >= 1", c.trials)
     _check(c.workers >= 1, "collect.workers", "an integer >= 1", c.workers)
+    _check(c.mode in ("expert", "replay", "random"), "collect.mode", "one of ['expert', 'replay', 'random']", c.mode)
+    _check(c.frames_per_worker >= 1, "collect.frames_per_worker", "an integer >= 1", c.frames_per_worker)
     e = cfg.eval
     _check(e.trials >= 1, "eval.trials", "an integer >= 1", e.trials)
     _check(e.workers >= 1, "eval.workers", "an integer >= 1", e.workers)

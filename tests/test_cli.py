@@ -36,6 +36,7 @@ def test_config_errors_are_one_line(tmp_path):
     _one_line_error(run_cli("train", "-m", "seed=0,1", "model.feedback.image=-0.1", cwd=tmp_path),
                     "model.feedback.image")
     _one_line_error(run_cli("train", "+experiment=does_not_exist", cwd=tmp_path), "does_not_exist")
+    _one_line_error(run_cli("collect", "collect.mode=teleop", cwd=tmp_path), "collect.mode", "teleop")
     assert not (tmp_path / "outputs").exists()  # nothing was started
 
 
