@@ -205,15 +205,8 @@ class Trainer:
         self.save("features", 0, {})
 
     # -- stage: features --------------------------------------------------------------------------
-    @torch.no_grad()
     def stage_features(self) -> None:
-        for v in self.image_views():
-            cae = self.model.caes[v].eval()
-            feats = []
-            for i in range(len(self.ds)):
-                x = self.ds.load_episode(i, with_features=False).get(("observation", "image", v))
-                feats.append(torch.cat([cae.encode(to_unit_float(x[j:j + 256])) for j in range(0, x.shape[0], 256)]))
-            self.ds.add_features(v, feats)
+        self.encode_features(self.ds)
         if "features" not in self.done:
             self.done.append("features")
             self.save("mtrnn", 0, {})
@@ -301,7 +294,7 @@ class Trainer:
         missing = [m for m in self.model_cfg.modalities if m not in info]
         if missing:
             raise DataError(f"data.eval_dirs: the held-out data lack {missing}, which the model uses")
-        self.stage_features_for(ds)
+        self.encode_features(ds)
         T, mask = self.io_sequences(ds)
         self.model.mtrnn.eval()
         y = mtrnn_predict(self.model.mtrnn, T, impl="fast" if self.cfg.train.fused else "plain")
@@ -309,14 +302,18 @@ class Trainer:
         per = masked_modality_mse(y[:, :-1], T[:, 1:], valid, io_layout(self.model_cfg))
         return {k: (float(per[k]) if k in per else None) for k in ("total", "motor", "torque", "tactile", "image")}
 
-    def stage_features_for(self, ds: EggDataset) -> None:
+    @torch.no_grad()
+    def encode_features(self, ds: EggDataset, chunk: int = 256) -> None:
+        """Encode every frame of ``ds`` once with the trained CAE encoders (views the model uses and ``ds``
+        has images of) and store the features in ``ds``'s cache (the run's own)."""
         views = [v for v in self.image_views() if ds.modality_info[f"image_{v}"].get("images")]
-        with torch.no_grad():
-            for v in views:
-                cae = self.model.caes[v].eval()
-                feats = [cae.encode(to_unit_float(ds.load_episode(i, with_features=False).get(("observation", "image", v))))
-                         for i in range(len(ds))]
-                ds.add_features(v, feats)
+        for v in views:
+            cae = self.model.caes[v].eval()
+            feats = []
+            for i in range(len(ds)):
+                x = ds.load_episode(i, with_features=False).get(("observation", "image", v))
+                feats.append(torch.cat([cae.encode(to_unit_float(x[j:j + chunk])) for j in range(0, x.shape[0], chunk)]))
+            ds.add_features(v, feats)
 
 
 def _model_dict(model_cfg) -> dict:
