@@ -216,8 +216,22 @@ def write_dummy_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0) 
     return Path(path)
 
 
-def _rss_child(ckpt_path: str, steps: int, threads: int | None, inference_weights: str | None = None) -> dict:
+def _peak_rss_kb() -> float:
+    """This process's peak resident set (KiB): ``VmHWM`` of its own address space. ``ru_maxrss`` is not used
+    where ``/proc`` exists: Linux carries it across fork + exec, so a child started by a big parent would
+    report the parent's peak."""
     import resource
+
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1])
+    except OSError:
+        pass
+    return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+
+
+def _rss_child(ckpt_path: str, steps: int, threads: int | None, inference_weights: str | None = None) -> dict:
 
     if threads:
         torch.set_num_threads(threads)
@@ -227,7 +241,7 @@ def _rss_child(ckpt_path: str, steps: int, threads: int | None, inference_weight
     td = dummy_step_td(cfg)
     with torch.inference_mode():
         ts = run_policy_steps(policy, td, steps)
-    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    peak_kb = _peak_rss_kb()
     return {"peak_rss_mb": peak_kb / 1024.0, "steps": steps, "step_ms_median": statistics.median(ts) * 1e3,
             "inference_weights": inference_weights or cfg.inference_weights, "torchrl_imported": "torchrl" in sys.modules}
 
