@@ -136,13 +136,13 @@ class ExpertConfig:
     rim_circles: tuple = (1, 2)
     """Range of the number of rim circles at the start."""
     rim_points: int = 14
+    """Waypoints per rim circle."""
     rim_margin_in: float = 0.04
     """Tip distance from the pan wall on the rim circles (m)."""
-    """Waypoints per rim circle."""
     stir_len: float = 0.14
+    """Length of a stirring sweep (m)."""
     push_spread: float = 0.35
     """Jitter (rad) of push directions around the blade's face normal (position-only mode)."""
-    """Length of a stirring sweep (m)."""
     flip_len: float = 0.07
     """Length of a scoop (m)."""
     flip_candidates: int = 20

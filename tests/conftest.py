@@ -55,6 +55,17 @@ def cli(tmp_path):
     return _run
 
 
+@pytest.fixture
+def one_torch_thread():
+    """Run a test with one torch intra-op thread, restoring the previous count afterwards."""
+    import torch
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
 @pytest.fixture(scope="session")
 def real_logs() -> Path:
     if not (REAL_LOGS / "train_normal_4_1").is_dir():

@@ -11,11 +11,8 @@ from egg_agent.modules.mtrnn import MTRNNCell
 
 
 @pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+def _one_thread(one_torch_thread):
+    """The fused kernel and the plain reference are compared at one torch thread."""
 
 
 def _cell(attention=True, bias=True, modalities=None, seed=0):
