@@ -120,6 +120,10 @@ class EnvConfig:
     cook_temp_span: float = 40.0
     cook_rate: float = 0.015
     """Doneness rate (1/s) at set_temp + cook_temp_span; doneness integrates max(0,T-set)/span."""
+    cook_rate_jitter: float = 0.25
+    """Relative per-episode jitter of ``cook_rate`` (eggs differ in size, freshness and how well they were
+    beaten): the moment the egg is done differs between episodes of one condition, so the stirrer has to
+    watch the egg (an open-loop replay of another episode stops too early)."""
     cook_doubling_temp: float = 20.0
     """The doneness rate doubles every this many deg C above ``cook_ref_temp`` (egg proteins set faster when
     hotter; this is what makes 190 deg C cook clearly faster than 180)."""

@@ -147,6 +147,9 @@ class ExpertConfig:
     """Length of a scoop (m)."""
     flip_candidates: int = 20
     """The flip target is drawn among this many most exposed / hottest particles."""
+    low_edge_aim: float = 0.6
+    """Flip strokes aim this fraction of the way from the tip to the blade's lowest corner at the target
+    (where the arm cannot level the blade, only its low end reaches the egg)."""
     scoop_every: int = 4
     """Every ``scoop_every``-th flip is a scoop with a lift; the others plough on along the floor."""
     plough_margin: float = 0.06
@@ -158,7 +161,12 @@ class ExpertConfig:
     cut_block_cm: float = 10.0
     """Cut the longest block once it is longer than this (cm; the task fails above 15)."""
     done_block_cm: float = 11.5
-    """Go home only when no block is longer than this (cm)."""
+    """Go home only when no block is longer than this (cm)..."""
+    done_block_late_cm: float = 13.5
+    """... or, once every particle has been cooked for ``finish_patience`` steps, than this (cm; the task
+    fails above 15): past that point more cutting only exposes the egg to more heat."""
+    finish_patience: int = 40
+    """Steps after everything is cooked from which on ``done_block_late_cm`` applies."""
     cut_block_sticky_cm: float = 30.0
     """While most egg is still setting (cut pieces re-attach), cut only blocks longer than this (cm)."""
     cut_cooked_fraction: float = 0.6
@@ -167,8 +175,10 @@ class ExpertConfig:
     """A particle's bottom-heat exposure above which relieving it comes before cutting."""
     cut_len: float = 0.16
     """Length of a cutting pass (m)."""
-    done_burn: float = 0.6
-    """Go home only when no particle's burn, predicted over the way home, exceeds this (burnt at 1.0)."""
+    done_burn: float = 0.9
+    """Go home only when no particle's burn, predicted over the way home, exceeds this (burnt at 1.0).
+    Burn never decreases: a particle already close to it only gets worse by waiting, so this sits just
+    under 1 (the prediction includes the exposure still growing on the way home)."""
     return_steps: int = 20
     """Steps the way home takes (for that prediction)."""
     done_margin: float = 0.02
@@ -267,6 +277,7 @@ class ScriptedExpert:
         self.n_motions = 0
         self.n_flips = 0
         self.backoffs = 0
+        self.cooked_since = None
         self.q_cmd = physics.arm_qpos()
         c = physics.pan_centre()
         self.floor_z = float(c[2])
@@ -447,14 +458,18 @@ class ScriptedExpert:
         prev_delta = self.delta_cmd
         # a point the blade arrives at moving outwards stays ``plough_margin`` from the wall (what it pushes
         # must not go over); inward strokes may start right at the rim (they sweep the rim in)
+        # (an outward run-up to the stroke's start is made lifted, so an inward stroke can start at the rim)
+        v0 = np.asarray(via[0], float)
+        lift_first = not self._on_floor_now() or (
+            len(via) > 1 and float((v0 - cur) @ (v0 - self.centre)) > 0 and float(np.linalg.norm(v0 - cur)) > 0.03)
         clipped, prev = [], cur
-        for v in via:
+        for k, v in enumerate(via):
             v = np.asarray(v, float)
-            outward = float((v - prev) @ (v - self.centre)) > 0
+            outward = float((v - prev) @ (v - self.centre)) > 0 and not (k == 0 and lift_first)
             clipped.append(self._clip_xy(v, cfg.plough_margin if outward else cfg.reach_margin))
             prev = clipped[-1]
         via = clipped
-        if not self._on_floor_now():
+        if lift_first:
             d0 = via[1] - via[0] if len(via) > 1 else via[0] - cur
             delta = self._delta_for(math.atan2(d0[1], d0[0]), prefer=prev_delta)
             pts.append(self._wp(cur, cfg.lift_height, prev_delta, True))
@@ -558,6 +573,9 @@ class ScriptedExpert:
         top = np.argsort(-score)[:cfg.flip_candidates]
         top = top[np.isfinite(score[top])]
         tgt = pos[int(self.rng.choice(top)), :2]
+        # the blade's edge is not always level: aim its low end (not the tip) through the target
+        low = self.blade_corners @ ik.fk(physics, self.q_cmd)[1].T
+        tgt = tgt - cfg.low_edge_aim * low[int(np.argmin(low[:, 2])), :2]
         self.n_flips += 1
         if self.n_flips % cfg.scoop_every == 0:
             # a real flip: scoop where the blade tip points, from a short run-up, and lift
@@ -604,7 +622,10 @@ class ScriptedExpert:
         if not egg.any():
             return True
         if physics.doneness()[egg].min() < physics.cfg.cooked_doneness + cfg.done_margin:
+            self.cooked_since = None
             return False
+        if self.cooked_since is None:
+            self.cooked_since = self.t
         # no particle may burn on the way home: predict its burn over the return (exposure keeps growing)
         pc = physics.cfg
         dt = pc.control_period_s * pc.cook_speed
@@ -613,7 +634,9 @@ class ScriptedExpert:
         burn = physics.burn()[egg] + n * dt * pc.burn_rate * np.maximum(0.0, expo - pc.burn_exposure)
         if float(burn.max()) > cfg.done_burn:
             return False
-        return physics.max_block_cm() <= cfg.done_block_cm
+        late = self.t - self.cooked_since >= cfg.finish_patience
+        limit = cfg.done_block_late_cm if late else cfg.done_block_cm
+        return physics.max_block_cm() <= limit
 
     def _next_plan(self, physics) -> None:
         """Choose the next motion from the egg's state (the expert's decision rule)."""

@@ -88,11 +88,18 @@ def build_xml(cfg: EnvConfig, ing: Ingredient) -> str:
     wall_t = 0.006
     seg_half = r_pan * math.tan(math.pi / n_seg) + 0.002
     hw = cfg.pan_wall_height / 2
+    # the rim is rounded (a capsule on top of each wall box, same overall height): nothing can rest on it,
+    # a particle pushed up the wall rolls off (a flat 12 mm top would hold raw egg out of the heat forever)
+    hb = hw - wall_t / 2
+    z_rim = fz + cfg.pan_wall_height - wall_t
     for k in range(n_seg):
         a = 2 * math.pi * k / n_seg
         x, y = (r_pan + wall_t) * math.cos(a), (r_pan + wall_t) * math.sin(a)
-        pan.append(f'<geom name="pan_wall{k}" type="box" size="{wall_t:g} {seg_half:g} {hw:g}" '
-                   f'pos="{x:.5f} {y:.5f} {fz + hw:g}" euler="0 0 {a:.5f}" class="pan_wall"/>')
+        pan.append(f'<geom name="pan_wall{k}" type="box" size="{wall_t:g} {seg_half:g} {hb:g}" '
+                   f'pos="{x:.5f} {y:.5f} {fz + hb:g}" euler="0 0 {a:.5f}" class="pan_wall"/>')
+        tx, ty = -math.sin(a) * seg_half, math.cos(a) * seg_half
+        pan.append(f'<geom name="pan_rim{k}" type="capsule" size="{wall_t:g}" fromto="{x - tx:.5f} {y - ty:.5f} '
+                   f'{z_rim:g} {x + tx:.5f} {y + ty:.5f} {z_rim:g}" class="pan_wall"/>')
     # handle of the pan, pointing away from the robot (+x)
     pan.append(f'<geom name="pan_handle" type="capsule" size="0.012" fromto="{r_pan + 0.01:g} 0 {fz + hw:g} '
                f'{r_pan + 0.17:g} 0 {fz + hw + 0.02:g}" class="pan_visual"/>')

@@ -6,8 +6,9 @@ seconds:
 * temperature: ``dT_i = dt [k_f [i on floor] (T_floor(x_i) - T_i) + k_c sum_{j touching} (T_j - T_i)
   + k_a (T_amb - T_i)]`` (``floor_transfer``, ``conduction``, ``air_loss``); the floor field is the heat
   setting with per-episode hot spots and a cooler rim;
-* doneness: ``dd_i = dt * cook_rate * clip((T_i - set_temp) / cook_temp_span, 0, 3)
-  * 2^clip((T_i - cook_ref_temp) / cook_doubling_temp, -3, 3)``, monotone in [0, 1];
+* doneness: ``dd_i = dt * cook_rate_e * clip((T_i - set_temp) / cook_temp_span, 0, 3)
+  * 2^clip((T_i - cook_ref_temp) / cook_doubling_temp, -3, 3)``, monotone in [0, 1], where the episode's
+  ``cook_rate_e`` is ``cook_rate`` times a per-episode factor in ``1 +- cook_rate_jitter``;
   raw < ``sticky_doneness`` <= setting (sticky) < ``cooked_doneness`` <= cooked (firm);
 * bottom exposure of a set particle resting on the floor grows with the floor heat
   (``dwell_rate * (T_floor - 150) / (heat_ref - 150)``); being moved by >= ``move_relief_dist`` (path
@@ -47,6 +48,7 @@ class EggTask(base.Task):
         super().__init__(random=random)
         self.cfg, self.ing, self.heat = cfg, ing, float(heat)
         self.home_qpos = np.asarray(cfg.home_qpos, float)
+        self.cook_rate = cfg.cook_rate
         self._reset_flags()
 
     # ------------------------------------------------------------------ episode
@@ -93,6 +95,7 @@ class EggTask(base.Task):
         )
         # per-particle tint (seaweed flakes, soy, colouring): which particles carry it is per-episode
         self.tinted = physics.is_egg & (rng.uniform(size=n) < self.ing.tint_fraction)
+        self.cook_rate = cfg.cook_rate * (1.0 + rng.uniform(-cfg.cook_rate_jitter, cfg.cook_rate_jitter))
         self._apply_phase(physics)
 
     def _initial_layout(self, physics: EggPhysics, rng) -> np.ndarray:
@@ -198,7 +201,7 @@ class EggTask(base.Task):
         dT += cfg.conduction * (touch * (T[None, :] - T[:, None])).sum(1)
         dT += cfg.air_loss * (cfg.ambient_temp - T)
         egg.temperature = T + dt * dT
-        rate = cfg.cook_rate * np.clip((egg.temperature - cfg.set_temp) / cfg.cook_temp_span, 0.0, 3.0)
+        rate = self.cook_rate * np.clip((egg.temperature - cfg.set_temp) / cfg.cook_temp_span, 0.0, 3.0)
         rate = rate * 2.0 ** np.clip((egg.temperature - cfg.cook_ref_temp) / cfg.cook_doubling_temp, -3.0, 3.0)
         egg.doneness = np.where(physics.is_egg & inp, np.minimum(1.0, egg.doneness + dt * rate), egg.doneness)
         set_ = physics.is_egg & (egg.doneness >= cfg.sticky_doneness + self.ing.sticky_shift)
