@@ -461,7 +461,8 @@ class ScriptedExpert:
         # (an outward run-up to the stroke's start is made lifted, so an inward stroke can start at the rim)
         v0 = np.asarray(via[0], float)
         lift_first = not self._on_floor_now() or (
-            len(via) > 1 and float((v0 - cur) @ (v0 - self.centre)) > 0 and float(np.linalg.norm(v0 - cur)) > 0.03)
+            len(via) > 1 and float((v0 - cur) @ (v0 - self.centre)) > 0
+            and float(np.linalg.norm(v0 - self.centre)) > self.radius - cfg.plough_margin)
         clipped, prev = [], cur
         for k, v in enumerate(via):
             v = np.asarray(v, float)
@@ -535,7 +536,10 @@ class ScriptedExpert:
         if phase == "stir" and stacked.sum() >= 3:
             w = stacked.astype(float)
         else:
-            w = egg * np.clip(physics.cfg.cooked_doneness + 0.05 - done, 0.0, None) + 0.05 * egg
+            # the least cooked part: the particles still below cooked (not the centroid of the whole egg)
+            w = egg * np.clip(physics.cfg.cooked_doneness + 0.05 - done, 0.0, None) ** 2
+            if w.sum() < 1e-6:
+                w = egg.astype(float)
         w = w * self.rng.uniform(0.5, 1.5, w.shape)
         if w.sum() <= 0:
             w = inp.astype(float) + 1e-9
@@ -632,9 +636,9 @@ class ScriptedExpert:
         n = cfg.return_steps
         expo = physics.exposure()[egg] + n * dt * pc.dwell_rate * 1.5
         burn = physics.burn()[egg] + n * dt * pc.burn_rate * np.maximum(0.0, expo - pc.burn_exposure)
-        if float(burn.max()) > cfg.done_burn:
-            return False
         late = self.t - self.cooked_since >= cfg.finish_patience
+        if float(burn.max()) > cfg.done_burn and not late:  # (late: waiting only burns more)
+            return False
         limit = cfg.done_block_late_cm if late else cfg.done_block_cm
         return physics.max_block_cm() <= limit
 

@@ -1,7 +1,7 @@
 """Egg mixtures: how each ingredient changes the look and feel of the egg (a config table).
 
-Every entry is an :class:`Ingredient`; ``conf/ingredient/*.yaml`` mirrors the same fields so a Hydra run can
-override them.  Colours are RGB in [0, 1]; pieces are extra bodies (not egg: they never cook, burn or count as
+Every entry is an :class:`Ingredient`; a Hydra run can override its fields through
+``env.extra.ingredient_overrides`` (e.g. ``+env.extra.ingredient_overrides.bond_factor=3``).  Colours are RGB in [0, 1]; pieces are extra bodies (not egg: they never cook, burn or count as
 raw) that move, bond into blocks and press on the turner like the egg does.
 """
 
@@ -34,7 +34,10 @@ class Ingredient:
     bond_factor: float = 1.0
     """Multiplier of the bond breaking forces (cheese: stickier)."""
     cooked_bonds: bool = False
-    """Cooked particles still form bonds (cheese melts and re-sticks)."""
+    """Cooked egg particles still form bonds with each other (an egg that never firms up)."""
+    sticky_pieces: bool = False
+    """The pieces stay sticky the whole cook (cheese melts): they bond to any set or cooked egg they touch,
+    also right after a cut, so blocks holding cheese grow back unless kept apart."""
     bond_solref_scale: float = 1.0
     """Scale of the bond constraint time constant (stretchier > 1)."""
     sticky_shift: float = 0.0
@@ -67,7 +70,7 @@ INGREDIENTS: dict[str, Ingredient] = {
     "cheese": Ingredient(
         "cheese", n_pieces=10, piece_shape="box", piece_size=(0.009, 0.009, 0.005), piece_mass=0.002,
         piece_rgb=(1.0, 0.95, 0.55), piece_solref=(0.03, 1.0), piece_friction=0.8,
-        bond_factor=2.0, cooked_bonds=True, bond_solref_scale=2.0, sticky_shift=-0.05,
+        bond_factor=2.0, sticky_pieces=True, bond_solref_scale=2.0, sticky_shift=-0.05,
     ),
     "minced_meat": Ingredient(
         "minced_meat", n_pieces=24, piece_shape="sphere", piece_size=(0.007,), piece_mass=0.002,

@@ -14,8 +14,8 @@ seconds:
   (``dwell_rate * (T_floor - 150) / (heat_ref - 150)``); being moved by >= ``move_relief_dist`` (path
   length accumulated over steps: stirred, pushed, flipped) removes ``dwell_relief`` of it, lying off the floor lets it decay; burn grows at
   ``burn_rate * max(0, exposure - burn_exposure)`` and a particle with burn >= 1 is burnt;
-* bonds: touching particles where one is setting (sticky) and the other is not raw bond (a connect
-  constraint, spanning forest per block); a bond breaks when stretched beyond ``bond_break_strain_set``
+* bonds: touching particles where one is setting (sticky; melted cheese pieces always are) and the other
+  is not raw bond (a connect constraint, spanning forest per block); a bond breaks when stretched beyond ``bond_break_strain_set``
   (setting: stretchy) or ``bond_break_strain_cooked`` (both cooked: fragile) particle radii, and a cooked
   bond also breaks where the turner blade crosses it (the turner cuts firm egg);
 * look and feel follow the phase: colour (translucent yellow -> pale yellow -> brown -> black), friction
@@ -242,6 +242,8 @@ class EggTask(base.Task):
         piece = ~physics.is_egg
         bondable = inp & (egg.cooldown == 0) & (piece | (d >= lo))
         sticky = physics.is_egg & (d >= lo) & ((d < cfg.cooked_doneness) | self.ing.cooked_bonds)
+        if self.ing.sticky_pieces:
+            sticky = sticky | (piece & inp)
         if not sticky.any():
             return
         touch = self._touch & bondable[:, None] & bondable[None, :] & (sticky[:, None] | sticky[None, :])

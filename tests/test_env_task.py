@@ -196,7 +196,7 @@ def test_each_ingredient_changes_look_or_feel():
         if ing.n_pieces:
             assert env.physics.n == env.config.n_particles + ing.n_pieces
     cheese = envs.get_ingredient("cheese")
-    assert cheese.bond_factor > 1.0 and cheese.cooked_bonds  # stickier
+    assert cheese.bond_factor > 1.0 and cheese.sticky_pieces  # stickier
 
 
 def test_hard_pieces_press_harder_on_the_turner():
