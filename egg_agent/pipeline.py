@@ -76,16 +76,22 @@ def run_pipeline(experiment: str = "quickstart", out: str | os.PathLike | None =
     if "report" in steps:
         rep = _cmd("report", [*exp, f"report.path={root}", "report.evaluate=false", *demo], root / "report", log)
         index = rep / "index.md"
-    rates = {}
+    rates, eggs = {}, {}
     for key, name in (("evaluate", "policy"), ("expert", "expert"), ("random", "random")):
         if key in dirs:
-            rates[name] = json.loads((dirs[key] / "summary.json").read_text())["success_rate"]
-    result = {"dir": str(root), "index": str(index) if index else None, "success_rate": rates,
+            summ = json.loads((dirs[key] / "summary.json").read_text())
+            rates[name], eggs[name] = summ["success_rate"], summ.get("egg")
+    result = {"dir": str(root), "index": str(index) if index else None, "success_rate": rates, "egg": eggs,
               "wall_s": round(time.time() - t0, 1), "runs": {k: str(v) for k, v in dirs.items()}}
     with open(root / ".pipeline.json.tmp", "w") as f:
         json.dump(result, f, indent=2)
     os.replace(root / ".pipeline.json.tmp", root / "pipeline.json")
     log("success rate: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in rates.items()))
+    for name, egg in eggs.items():
+        if egg:
+            log(f"  {name}: mean doneness {egg['mean_doneness']}, raw {egg['raw']}, burnt {egg['burnt']}, "
+                f"pushed out {egg['pushed_out']}, longest block {egg['max_block_cm']} cm, steps {egg['steps']}, "
+                f"ends {egg['ends']}")
     log(f"wall time: {result['wall_s'] / 60:.1f} min")
     if index:
         log(f"report: {index}")

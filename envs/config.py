@@ -107,6 +107,10 @@ class EnvConfig:
     """Heat-transfer rate pan floor -> touching particle (1/s)."""
     conduction: float = 0.02
     """Heat-transfer rate between touching particles (1/s per neighbour)."""
+    heat_transfer_jitter: float = 0.3
+    """Relative per-episode jitter of ``floor_transfer`` and ``conduction`` together (how much oil, how the
+    egg was beaten): the strongest lever on how long the egg takes (a 0.7x transfer takes ~30% longer), so
+    an episode's timing cannot be known in advance."""
     air_loss: float = 0.002
     hot_spot_amplitude: float = 0.12
     """Relative amplitude of per-seed hot spots of the pan floor temperature."""

@@ -3,9 +3,10 @@
 Per control step (``after_step``) the egg's thermodynamics advance by ``cfg.control_period_s * cfg.cook_speed``
 seconds:
 
-* temperature: ``dT_i = dt [k_f [i on floor] (T_floor(x_i) - T_i) + k_c sum_{j touching} (T_j - T_i)
-  + k_a (T_amb - T_i)]`` (``floor_transfer``, ``conduction``, ``air_loss``); the floor field is the heat
-  setting with per-episode hot spots and a cooler rim;
+* temperature: ``dT_i = dt [h (k_f [i on floor] (T_floor(x_i) - T_i) + k_c sum_{j touching} (T_j - T_i))
+  + k_a (T_amb - T_i)]`` (``floor_transfer``, ``conduction``, ``air_loss``; ``h`` a per-episode factor in
+  ``1 +- heat_transfer_jitter``); the floor field is the heat setting with per-episode hot spots and a
+  cooler rim;
 * doneness: ``dd_i = dt * cook_rate_e * clip((T_i - set_temp) / cook_temp_span, 0, 3)
   * 2^clip((T_i - cook_ref_temp) / cook_doubling_temp, -3, 3)``, monotone in [0, 1], where the episode's
   ``cook_rate_e`` is ``cook_rate`` times a per-episode factor in ``1 +- cook_rate_jitter``;
@@ -49,6 +50,7 @@ class EggTask(base.Task):
         self.cfg, self.ing, self.heat = cfg, ing, float(heat)
         self.home_qpos = np.asarray(cfg.home_qpos, float)
         self.cook_rate = cfg.cook_rate
+        self.transfer = 1.0
         self._reset_flags()
 
     # ------------------------------------------------------------------ episode
@@ -96,6 +98,7 @@ class EggTask(base.Task):
         # per-particle tint (seaweed flakes, soy, colouring): which particles carry it is per-episode
         self.tinted = physics.is_egg & (rng.uniform(size=n) < self.ing.tint_fraction)
         self.cook_rate = cfg.cook_rate * (1.0 + rng.uniform(-cfg.cook_rate_jitter, cfg.cook_rate_jitter))
+        self.transfer = 1.0 + rng.uniform(-cfg.heat_transfer_jitter, cfg.heat_transfer_jitter)
         self._apply_phase(physics)
 
     def _initial_layout(self, physics: EggPhysics, rng) -> np.ndarray:
@@ -197,8 +200,8 @@ class EggTask(base.Task):
         touch = physics.touching(pos) & inp[:, None] & inp[None, :]
         t_floor = physics.floor_temperature(pos[:, :2])
         T = egg.temperature
-        dT = cfg.floor_transfer * floor * (t_floor - T)
-        dT += cfg.conduction * (touch * (T[None, :] - T[:, None])).sum(1)
+        dT = self.transfer * cfg.floor_transfer * floor * (t_floor - T)
+        dT += self.transfer * cfg.conduction * (touch * (T[None, :] - T[:, None])).sum(1)
         dT += cfg.air_loss * (cfg.ambient_temp - T)
         egg.temperature = T + dt * dT
         rate = self.cook_rate * np.clip((egg.temperature - cfg.set_temp) / cfg.cook_temp_span, 0.0, 3.0)

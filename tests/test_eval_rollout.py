@@ -45,6 +45,10 @@ def test_evaluate_cli_end_to_end(cli, ckpts):
                     fails[reason] = fails.get(reason, 0) + 1
         assert c["failures"] == fails
     assert s["success_rate"] == pytest.approx(sum(x["success"] for x in recs) / len(recs))
+    # how far the episodes got, beyond success
+    assert s["egg"]["mean_doneness"] == pytest.approx(np.mean([x["mean_doneness"] for x in recs]), abs=1e-3)
+    assert s["egg"]["raw"] == pytest.approx(np.mean([x["raw"] for x in recs]), abs=1e-3)
+    assert sum(s["egg"]["ends"].values()) == len(recs)
     table = json.loads((run_dir / "table.json").read_text())
     total = table["rows"][-1]["cells"]["total"]
     assert (total["success"], total["trials"]) == (sum(x["success"] for x in recs), 8)

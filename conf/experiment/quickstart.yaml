@@ -1,11 +1,11 @@
 # @package _global_
 # The README's main job (`make demo`: collect -> train CAE + MTRNN -> evaluate -> report, egg_agent/pipeline.py),
-# sized for <= 20 min on a 2-core CPU: 2 training mixtures x 2 heats x 2 demos, a lighter sim (fewer egg
-# particles, 64 px camera), a short CAE and MTRNN training, and 2 evaluation trials per condition.
+# sized for <= 20 min on a 2-core CPU: 2 training mixtures x 2 heats x 2 demos of the default 120-particle
+# egg (a 60-particle egg is a single layer that cooks, sticks and burns differently: the expert fails it),
+# a 64 px camera, a short CAE and MTRNN training, and 2 evaluation trials per condition.
 # Same model design as the paper (attention MTRNN, Cf 30 / Cs 7, feedback 0.8 motor / 0.6 others).
 name: quickstart
 env:
-  n_particles: 60
   image_size: 64
 data:
   image_size: 64

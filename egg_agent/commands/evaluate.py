@@ -192,7 +192,26 @@ def summarize(records: list[dict], run_dir: Path, title: str) -> dict:
         "records": str(run_dir / "episodes.jsonl"),
         "safety_events": safety,
         "commands_finite": all(r["commands_finite"] for r in records),
+        "egg": egg_state_means(records),
     }
+
+
+#: outcome fields averaged over the episodes by :func:`egg_state_means`
+EGG_STATE_FIELDS = ("mean_doneness", "raw", "burnt", "pushed_out", "max_block_cm", "steps")
+
+
+def egg_state_means(records: list[dict]) -> dict:
+    """How far the episodes got, beyond success: the means of the outcome's egg state (doneness, raw /
+    burnt / pushed-out particle counts, longest block, steps) and how the episodes ended."""
+    out: dict = {}
+    for k in EGG_STATE_FIELDS:
+        vals = [float(r[k]) for r in records if r.get(k) is not None]
+        out[k] = round(sum(vals) / len(vals), 3) if vals else None
+    ends: dict = {}
+    for r in records:
+        ends[str(r.get("end"))] = ends.get(str(r.get("end")), 0) + 1
+    out["ends"] = ends
+    return out
 
 
 def eval_key(cfg: DictConfig) -> str:
