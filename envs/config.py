@@ -116,8 +116,9 @@ class EnvConfig:
     """Relative amplitude of per-seed hot spots of the pan floor temperature."""
     hot_spots: int = 2
     hot_spot_sigma: float = 0.05
-    rim_cooling: float = 0.10
-    """Relative floor-temperature drop at the rim."""
+    rim_cooling: float = 0.20
+    """Relative floor-temperature drop at the rim (the flame heats the middle): egg pushed against the wall,
+    where the turner reaches badly, cooks and browns more slowly there."""
     heat_jitter: float = 0.03
     """Relative per-episode jitter of the heat setting."""
     set_temp: float = 62.0
@@ -136,7 +137,7 @@ class EnvConfig:
     """Doneness above which egg is "setting" (sticky, bonds form)."""
     cooked_doneness: float = 0.7
     """Doneness above which egg is cooked (firm, no new bonds); success needs every particle above it."""
-    dwell_rate: float = 0.02
+    dwell_rate: float = 0.016
     """Rate at which a set particle resting on the floor accumulates bottom heat exposure (1/s, at heat 190)."""
     dwell_relief: float = 0.5
     """Fraction of exposure removed when the particle is moved by >= move_relief_dist in one step."""

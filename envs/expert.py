@@ -162,7 +162,7 @@ class ExpertConfig:
     """Cut the longest block once it is longer than this (cm; the task fails above 15)."""
     done_block_cm: float = 11.5
     """Go home only when no block is longer than this (cm)..."""
-    done_block_late_cm: float = 13.5
+    done_block_late_cm: float = 14.5
     """... or, once every particle has been cooked for ``finish_patience`` steps, than this (cm; the task
     fails above 15): past that point more cutting only exposes the egg to more heat."""
     finish_patience: int = 40

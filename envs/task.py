@@ -97,8 +97,11 @@ class EggTask(base.Task):
         )
         # per-particle tint (seaweed flakes, soy, colouring): which particles carry it is per-episode
         self.tinted = physics.is_egg & (rng.uniform(size=n) < self.ing.tint_fraction)
-        self.cook_rate = cfg.cook_rate * (1.0 + rng.uniform(-cfg.cook_rate_jitter, cfg.cook_rate_jitter))
-        self.transfer = 1.0 + rng.uniform(-cfg.heat_transfer_jitter, cfg.heat_transfer_jitter)
+        # the egg's own variation, from a generator seeded off the episode's stream (the k-th draws of
+        # RandomStates with neighbouring seeds are correlated; SeedSequence decorrelates them)
+        egg_rng = np.random.default_rng(np.random.SeedSequence(int(rng.randint(2**31))))
+        self.cook_rate = cfg.cook_rate * (1.0 + egg_rng.uniform(-cfg.cook_rate_jitter, cfg.cook_rate_jitter))
+        self.transfer = 1.0 + egg_rng.uniform(-cfg.heat_transfer_jitter, cfg.heat_transfer_jitter)
         self._apply_phase(physics)
 
     def _initial_layout(self, physics: EggPhysics, rng) -> np.ndarray:
