@@ -148,8 +148,10 @@ def test_pushing_into_pan_wall_triggers_torque_limit():
     p = env.physics
     c = p.pan_centre()
     r = p.pan_radius()
+    # towards the near wall (the rim is rounded: pushed sideways along the arm's reach, the blade can ride
+    # over it; pushed straight at the near wall it jams against it)
     pts = [c + np.array([0.0, 0.0, 0.08]), c + np.array([0.0, 0.0, 0.015]),
-           c + np.array([0.0, -r - 0.35, 0.015])]
+           c + np.array([-r - 0.35, 0.0, 0.015])]
     td = _move_tip_along(env, td, pts, step=0.02)
     assert td["terminated"].item()
     assert env.task.end_reason == "torque-limit"

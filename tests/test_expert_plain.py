@@ -9,7 +9,8 @@ from torchrl.envs import TransformedEnv
 from envs import make_egg_env
 from envs.expert import PHASE_ID, ExpertTransform, ScriptedExpert, expert_policy
 
-SHORT = dict(n_particles=40, cook_speed=2.0, time_limit_steps=250, image_size=32)
+# (no heat-transfer jitter: a nominal egg, so a short episode still has every phase)
+SHORT = dict(n_particles=40, cook_speed=2.0, time_limit_steps=250, image_size=32, heat_transfer_jitter=0.0)
 
 
 def test_expert_succeeds_on_a_short_plain_episode():
