@@ -18,7 +18,9 @@ id    phase       what the turner does
 4     cut         when a block grows too long (``cut_block_cm`` once mostly cooked): a pass across the
                   longest block near its middle, edge first where the blade's edge crosses it
 5     return      everything cooked (doneness >= cooked + margin), no block longer than
-                  ``done_block_cm`` and no burn predicted on the way home: lift and go home
+                  ``done_block_cm`` and no burn predicted on the way home: lift and go home; once
+                  cooked for ``finish_patience`` steps, blocks up to ``done_block_late_cm`` do, whatever
+                  the burn prediction (waiting only burns more)
 6     hold        at the home pose (the task ends the episode after ``home_hold_steps``)
 ====  ==========  ==================================================================================
 
