@@ -3,18 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from envs import make_egg_env
+from tests.test_env_task import _hold
 
 SMALL = dict(n_particles=30, sim_seconds_per_step=0.05)
-
-
-def _hold(env, td, n):
-    for _ in range(n):
-        td["action"] = torch.tensor(env.home_qpos, dtype=torch.float32)
-        td = env.step(td)["next"]
-    return td
 
 
 def test_cook_rate_differs_between_episodes_within_the_jitter():
