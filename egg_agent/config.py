@@ -35,8 +35,14 @@ class TrainConfig:
     cae_epochs: int = 1500
     cae_lr: float = 1e-3
     cae_batch_size: int = 32
+    #: each CAE epoch trains on a fresh random 1/k of the frames (1: all; consecutive 0.4 s frames are
+    #: near-duplicates, so k > 1 buys epochs of varied data for the time of one full pass)
+    cae_frame_stride: int = 1
     mtrnn_epochs: int = 20000
     lr: float = 1e-3
+    #: std of Gaussian noise added to the MTRNN's inputs T[t] in training (normalised units; 0 = off), the
+    #: targets T[t+1] stay clean: a policy that has seen perturbed inputs drifts less in closed loop
+    input_noise: float = 0.0
     #: clip the global gradient norm (0 = off)
     grad_clip: float = 0.0
     #: write a checkpoint every N epochs of a stage (and always at the end of a stage)
@@ -96,6 +102,9 @@ class SafetyConfig:
     joint_margin_rad: float = 0.0
     #: hold the last safe command when |torque| exceeds this fraction of the env's safety limit
     torque_fraction: float = 1.0
+    #: joint-velocity limit: the largest change of a joint's command per control step (rad; 0 = none). The
+    #: scripted expert's largest step is 0.10 rad; a bigger predicted step is cut to this ("rate-limit")
+    max_step_rad: float = 0.15
 
 
 @dataclass
@@ -207,9 +216,11 @@ def validate(cfg: DictConfig) -> None:
     t = cfg.train
     for s in t.stages:
         _check(s in STAGES, "train.stages", f"a subset of {list(STAGES)}", s)
-    for key in ("cae_epochs", "mtrnn_epochs", "checkpoint_every", "log_every", "threads", "cae_batch_size"):
+    for key in ("cae_epochs", "mtrnn_epochs", "checkpoint_every", "log_every", "threads", "cae_batch_size",
+                "cae_frame_stride"):
         _check(t[key] >= (0 if key.endswith("epochs") else 1), f"train.{key}", "a positive integer", t[key])
     _check(t.cae_threads >= 0, "train.cae_threads", "an integer >= 0 (0: all cores)", t.cae_threads)
+    _check(t.input_noise >= 0, "train.input_noise", "a number >= 0 (0: off)", t.input_noise)
     for key in ("lr", "cae_lr"):
         _check(t[key] > 0, f"train.{key}", "a positive number", t[key])
     _check(t.logger in LOGGERS, "train.logger", f"one of {list(LOGGERS)}", t.logger)
@@ -220,6 +231,7 @@ def validate(cfg: DictConfig) -> None:
     _check(c.frames_per_worker >= 1, "collect.frames_per_worker", "an integer >= 1", c.frames_per_worker)
     e = cfg.eval
     _check(e.trials >= 1, "eval.trials", "an integer >= 1", e.trials)
+    _check(e.safety.max_step_rad >= 0, "eval.safety.max_step_rad", "a number >= 0 (0: no limit)", e.safety.max_step_rad)
     _check(e.workers >= 1, "eval.workers", "an integer >= 1", e.workers)
     validate_model(cfg.model)
     validate_data_config(cfg.data)

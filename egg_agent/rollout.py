@@ -15,7 +15,10 @@ Between the policy and the env sits :class:`SafetyGuard` (a TorchRL transform, p
 * a non-finite predicted command (event ``nonfinite-action``) or one outside the joint limits
   (``out-of-range``; ``eval.safety.out_of_range: hold | clip``) is replaced by the last safe command;
 * a measured joint torque above ``eval.safety.torque_fraction`` x the env's safety limit (the sim also ends
-  the episode there: reason ``torque-limit``) makes the arm hold its last safe command (``torque-stop``).
+  the episode there: reason ``torque-limit``) makes the arm hold its last safe command (``torque-stop``);
+* a command that moves any joint by more than ``eval.safety.max_step_rad`` from the last one sent (a
+  joint-velocity limit, as on a real arm; default 0.15 rad per 0.4 s step, 1.5x the largest step of the
+  scripted expert) is cut to that step (``rate-limit``).
 
 The command actually sent is ``("next", "safety", "command")``; the events are ``("next", "safety",
 "event")`` (bool [E], :data:`SAFETY_EVENTS`). So NaN or an out-of-range target never reaches the arm.
@@ -41,7 +44,7 @@ REASONS = ("block", "burn", "raw", "push-out", "torque-limit", "timeout", "insta
 #: how an episode ended (outcome["end"])
 ENDS = ("home", "torque-limit", "timeout", "instability")
 #: safety-guard events (per step, ("next","safety","event"))
-SAFETY_EVENTS = ("nonfinite-observation", "nonfinite-action", "out-of-range", "torque-stop")
+SAFETY_EVENTS = ("nonfinite-observation", "nonfinite-action", "out-of-range", "torque-stop", "rate-limit")
 SENSOR_OBS = (("observation", "joint_angle"), ("observation", "joint_torque"), ("observation", "tactile"))
 PAD_ID = -1
 
@@ -231,14 +234,18 @@ class SafetyGuard(Transform):
 
     ``low``/``high``: joint limits (rad); ``margin``: shrink them by this much; ``torque_limit``: the env's
     safety limit (N m) times ``torque_fraction`` triggers a hold; ``out_of_range``: "hold" (keep the last
-    safe command) or "clip" (clip to the limits).
+    safe command) or "clip" (clip to the limits); ``max_step_rad``: the joint-velocity limit, the largest
+    change of any joint's command per control step (0: none) -- a larger step is cut to it (``rate-limit``).
     """
 
     def __init__(self, low, high, torque_limit=None, torque_fraction: float = 1.0, margin: float = 0.0,
-                 out_of_range: str = "hold"):
+                 out_of_range: str = "hold", max_step_rad: float = 0.0):
         super().__init__(in_keys=[], out_keys=[])
         if out_of_range not in ("hold", "clip"):
             raise ValueError(f"eval.safety.out_of_range: expected 'hold' or 'clip', got {out_of_range!r}")
+        if not max_step_rad >= 0.0:
+            raise ValueError(f"eval.safety.max_step_rad: expected a number >= 0, got {max_step_rad!r}")
+        self.max_step = float(max_step_rad)
         low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
         self.register_buffer("low", low + margin)
         self.register_buffer("high", high - margin)
@@ -300,6 +307,9 @@ class SafetyGuard(Transform):
             cmd = torch.minimum(torch.maximum(a, self.low), self.high) if self.mode == "clip" else last
         if bool(self._hold[0]) or bool(self._hold[3]):  # last observation was unsafe: hold this step
             cmd = last
+        elif self.max_step > 0 and bool(((cmd - last).abs() > self.max_step).any()):
+            ev[4] = True  # joint-velocity limit: move at most max_step towards the prediction
+            cmd = last + (cmd - last).clamp(-self.max_step, self.max_step)
         self._events = ev | self._hold
         self._last_safe = cmd.clone()
         self._command = cmd.clone()
@@ -343,7 +353,8 @@ def make_eval_env(schedule, env_cfg: dict, state_sizes: dict | None = None, safe
     safety = dict(safety or {})
     lo, hi = base.action_spec.space.low, base.action_spec.space.high
     guard = SafetyGuard(lo, hi, torque_limit=base.torque_limit, torque_fraction=float(safety.get("torque_fraction", 1.0)),
-                        margin=float(safety.get("joint_margin_rad", 0.0)), out_of_range=str(safety.get("out_of_range", "hold")))
+                        margin=float(safety.get("joint_margin_rad", 0.0)), out_of_range=str(safety.get("out_of_range", "hold")),
+                        max_step_rad=float(safety.get("max_step_rad", 0.0)))
     ts = [InitTracker()]
     if expert is not None:
         from envs.expert import ExpertTransform, expert_config

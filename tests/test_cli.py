@@ -37,6 +37,9 @@ def test_config_errors_are_one_line(tmp_path):
                     "model.feedback.image")
     _one_line_error(run_cli("train", "+experiment=does_not_exist", cwd=tmp_path), "does_not_exist")
     _one_line_error(run_cli("collect", "collect.mode=teleop", cwd=tmp_path), "collect.mode", "teleop")
+    _one_line_error(run_cli("train", "train.cae_frame_stride=0", cwd=tmp_path), "train.cae_frame_stride")
+    _one_line_error(run_cli("train", "train.input_noise=-1", cwd=tmp_path), "train.input_noise")
+    _one_line_error(run_cli("evaluate", "eval.safety.max_step_rad=-0.1", cwd=tmp_path), "eval.safety.max_step_rad")
     assert not (tmp_path / "outputs").exists()  # nothing was started
 
 
@@ -45,7 +48,8 @@ def test_bad_data_path_is_one_line(tmp_path):
 
 
 def test_smoke_train_from_another_directory(tmp_path, real_logs):
-    r = run_cli("train", "+experiment=smoke", cwd=tmp_path)
+    # also the CPU options: half the CAE frames per epoch, noisy MTRNN inputs
+    r = run_cli("train", "+experiment=smoke", "train.cae_frame_stride=2", "train.input_noise=0.05", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     run_dir = r.run_dir
     assert run_dir.is_relative_to(tmp_path / "outputs")

@@ -132,6 +132,30 @@ def test_safety_guard_holds_last_safe_command():
     env.close()
 
 
+def test_safety_guard_rate_limit():
+    from egg_agent.rollout import SAFETY_EVENTS, EpisodeSpec, make_eval_env
+
+    env = make_eval_env([EpisodeSpec(0, "plain", 190.0, 1_000_000)], TINY_ENV_CFG, None,
+                        {"out_of_range": "hold", "max_step_rad": 0.1})
+    td = env.reset()
+    q0 = td["observation", "joint_angle"].clone()
+    target = q0.clone()
+    target[1] += 0.35  # one joint asked to jump 0.35 rad in one step
+    target[3] -= 0.05  # another within the limit
+    out, nxt = _step(env, td, target)
+    expect = q0.clone()
+    expect[1] += 0.1
+    expect[3] -= 0.05
+    torch.testing.assert_close(nxt["safety", "command"], expect)
+    assert bool(nxt["safety", "event"][SAFETY_EVENTS.index("rate-limit")])
+    assert np.allclose(env.base_env.inner.physics.data.ctrl[:7], expect.numpy(), atol=1e-6)
+    # the next step moves on from the command actually sent
+    out, nxt2 = _step(env, nxt, target)
+    expect[1] += 0.1
+    torch.testing.assert_close(nxt2["safety", "command"], expect)
+    env.close()
+
+
 def test_safety_guard_nonfinite_observation_and_torque_stop():
     env = _env()
     td = env.reset()

@@ -69,6 +69,20 @@ def test_loss_is_eq11_over_valid_steps():
     torch.testing.assert_close(mtrnn_loss(cell, T2, mask, "fast")[0].detach(), loss.detach(), atol=1e-6, rtol=0)
 
 
+def test_loss_inputs_apart_from_targets():
+    """``inputs`` (e.g. noisy T) drive the model, ``t_seq`` stays the target of Eq. 11."""
+    cell = _cell(modalities=["torque", "tactile", "motor"])
+    T = torch.rand(2, 7, 18)
+    noisy = T + 0.1 * torch.randn(T.shape, generator=torch.Generator().manual_seed(0))
+    same = mtrnn_loss(cell, T, None, "fast", inputs=T)[0].detach()
+    torch.testing.assert_close(same, mtrnn_loss(cell, T, None, "fast")[0].detach())
+    loss = mtrnn_loss(cell, T, None, "fast", inputs=noisy)[0].detach()
+    with torch.no_grad():
+        y = mtrnn_predict(cell, noisy, "plain")
+    torch.testing.assert_close(loss, ((y[:, :-1] - T[:, 1:]) ** 2).mean(), atol=1e-6, rtol=1e-5)
+    assert abs(float(loss - same)) > 1e-6
+
+
 def test_image_group_in_per_modality():
     cell = _cell()
     _, per = mtrnn_loss(cell, torch.rand(2, 6, 68), None, "fast")

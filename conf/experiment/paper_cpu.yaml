@@ -2,7 +2,9 @@
 # The paper's data design (4 training mixtures x 2 heats x 4 demos = 32), model sizes (Table I/II: CAE
 # 3 conv 8/16/32, FC 1000, MID 20/30; Cf 30 tau 5, Cs 7 tau 32) and feedback rates (0.8 motor, 0.6 others),
 # with the epochs cut so that collect + train fit in about 90 min on a 2-core CPU (paper: 1,500 CAE and
-# 20,000 MTRNN epochs, see `paper`). Evaluation as in Tables III/IV: 5 trials per condition, trained and
+# 20,000 MTRNN epochs, see `paper`). A full CAE pass over the 32 demos' 11,300 frames at 128 px costs
+# about 4 min here (21 ms per frame for both views, measured), so each CAE epoch trains on a random 1/8
+# of the frames (40 epochs = 5 passes, ~20-45 min); 3,000 MTRNN epochs of 4 batches ~13 min. Evaluation as in Tables III/IV: 5 trials per condition, trained and
 # untrained mixtures (override eval.ingredients for one table).
 name: paper_cpu
 model:
@@ -15,6 +17,7 @@ collect:
   workers: 2
 train:
   cae_epochs: 40
+  cae_frame_stride: 8
   mtrnn_epochs: 3000
   checkpoint_every: 500
   log_every: 50

@@ -181,8 +181,9 @@ class Trainer:
             for v in views:
                 cae, X = self.model.caes[v].train(), frames[v]
                 perm = torch.randperm(X.shape[0], generator=self.gen)
+                perm = perm[:-(-X.shape[0] // t.cae_frame_stride)]  # this epoch's 1/k of the frames
                 total = 0.0
-                for i in range(0, X.shape[0], t.cae_batch_size):
+                for i in range(0, perm.shape[0], t.cae_batch_size):
                     x = to_unit_float(X[perm[i:i + t.cae_batch_size]])
                     recon, _ = cae(x)
                     loss = torch.nn.functional.mse_loss(recon, x)  # Eq. 1 (mean instead of sum)
@@ -190,7 +191,7 @@ class Trainer:
                     loss.backward()
                     opts[v].step()
                     total += float(loss.detach()) * x.shape[0]
-                metrics[v] = total / X.shape[0]
+                metrics[v] = total / perm.shape[0]
             self.epochs["cae"] = epoch + 1
             if (epoch + 1) % t.log_every == 0 or epoch + 1 == t.cae_epochs:
                 self.log("cae", epoch + 1, metrics)
@@ -241,7 +242,10 @@ class Trainer:
         for epoch in range(start, t.mtrnn_epochs):
             sums, n = {}, 0
             for xb, mb in self.batches(T, mask, batch):
-                loss, per = mtrnn_loss(self.model.mtrnn, xb, mb, impl=impl)
+                noisy = None
+                if t.input_noise > 0:  # inputs only: the targets stay the clean T[t+1]
+                    noisy = xb + t.input_noise * torch.randn(xb.shape, generator=self.gen)
+                loss, per = mtrnn_loss(self.model.mtrnn, xb, mb, impl=impl, inputs=noisy)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if t.grad_clip > 0:

@@ -37,7 +37,8 @@ def mtrnn_predict(mtrnn, t_seq: torch.Tensor, impl: str = "fast") -> torch.Tenso
     raise ValueError(f"impl: expected 'fast' or 'plain', got {impl!r}")
 
 
-def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, impl: str = "fast"):
+def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, impl: str = "fast",
+               inputs: torch.Tensor | None = None):
     """Eq. 11 over a batch of sequences.
 
     Args:
@@ -45,6 +46,8 @@ def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, imp
         t_seq: T [B, T, D] (normalised, layout :func:`~egg_agent.modules.io.io_layout`).
         mask: bool [B, T], True on valid (non-padding) steps; None = all valid.
         impl: "fast" (:mod:`~egg_agent.modules.mtrnn_fast`) or "plain" (per-step reference).
+        inputs: what the model reads as T[t] when it differs from the target ``t_seq`` (e.g. ``t_seq``
+            plus training noise, ``train.input_noise``); None = ``t_seq``.
 
     Returns:
         ``(loss, per_modality)``: the differentiable mean squared error over valid elements, and a dict of
@@ -60,7 +63,7 @@ def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, imp
             valid = None
     if valid is None:
         n_valid = (t_seq.shape[1] - 1) * t_seq.shape[0]
-    y = mtrnn_predict(cell, t_seq, impl)
+    y = mtrnn_predict(cell, t_seq if inputs is None else inputs, impl)
     per_dim = _NextStepSSE.apply(y, t_seq, valid)
     per = modality_means(per_dim, n_valid, cell.layout)
     return per["total"], {k: v.detach() for k, v in per.items()}
