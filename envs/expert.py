@@ -30,8 +30,10 @@ command: no jumps between arm configurations), and the expert eases off upwards 
 its safety limit. By default the IK is position-only (``orient_blade=False``): the blade keeps the
 orientation the arm gives it and the planner pushes along the blade's current face normal.
 
-Per-episode randomness (from the episode seed): initial pause, number and direction of rim circles, sweep
-speed, path jitter, the choice among near-equal targets, the margins of the decision thresholds.
+Per-episode randomness (from the episode seed): initial pause, where the approach meets the rim, number and
+direction of rim circles, sweep speed, path jitter, the choice among near-equal targets, the margins of the
+decision thresholds. ``approach_angle_deg`` / ``rim_direction`` / ``rim_circles`` narrow the start's choices
+(none of them is visible in the observations) for demos meant for behaviour cloning.
 
 ``ExpertTransform`` runs the expert inside a TorchRL env (e.g. in collector worker processes): after every
 reset/step it writes ``("expert", "action")`` float32 [7] and ``("expert", "phase")`` int64 [] computed from
@@ -137,6 +139,12 @@ class ExpertConfig:
     # --- behaviour ------------------------------------------------------------------------------
     rim_circles: tuple = (1, 2)
     """Range of the number of rim circles at the start."""
+    rim_direction: int = 0
+    """Direction of the rim circles: +1 counter-clockwise, -1 clockwise (seen from above), 0 drawn per episode."""
+    approach_angle_deg: tuple = (0.0, 360.0)
+    """Range of the angle (deg, around the pan centre, 0 = +x) where the approach reaches the rim circle:
+    the full circle varies the demos most; a narrow range gives the consistent start a behaviour-cloning
+    policy can learn (which start it should pick is not visible in the observations)."""
     rim_points: int = 14
     """Waypoints per rim circle."""
     rim_margin_in: float = 0.04
@@ -275,7 +283,8 @@ class ScriptedExpert:
         self.flip_fraction = cfg.flip_fraction * jit()
         self.pause = int(rng.integers(cfg.start_pause[0], cfg.start_pause[1] + 1))
         self.rim_left = int(rng.integers(cfg.rim_circles[0], cfg.rim_circles[1] + 1))
-        self.rim_dir = 1.0 if rng.uniform() < 0.5 else -1.0
+        flip = rng.uniform() < 0.5
+        self.rim_dir = float(cfg.rim_direction) if cfg.rim_direction else (1.0 if flip else -1.0)
         self.n_motions = 0
         self.n_flips = 0
         self.backoffs = 0
@@ -496,7 +505,7 @@ class ScriptedExpert:
     # ------------------------------------------------------------------ planners
     def _plan_approach(self, physics) -> None:
         cfg = self.cfg
-        ang = self.rng.uniform(0, 2 * math.pi)
+        ang = self.rng.uniform(*(math.radians(a) for a in cfg.approach_angle_deg))
         start = self.centre + (self.radius - cfg.reach_margin) * np.array([math.cos(ang), math.sin(ang)])
         steps = int(self.rng.integers(cfg.approach_steps[0], cfg.approach_steps[1] + 1))
         d0 = min(max(0.0, self.window[0]), self.window[1])

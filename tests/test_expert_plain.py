@@ -49,3 +49,28 @@ def test_expert_is_seeded():
     a, b, c = _actions(3), _actions(3), _actions(4)
     assert np.array_equal(a, b)
     assert not np.allclose(a, c)
+
+
+def test_expert_start_can_be_made_consistent():
+    """approach_angle_deg / rim_direction / rim_circles fix the unobservable choices of the start."""
+    from envs.expert import expert_config
+
+    env = make_egg_env("plain", 180, seed=0, **SHORT)
+    env.reset()
+    c = env.physics.pan_centre()[:2]
+    starts, dirs = [], []
+    for seed in range(6):
+        ex = ScriptedExpert(expert_config({"approach_angle_deg": [-130, -105], "rim_direction": 1, "rim_circles": [1, 1]}))
+        ex.reset(env.physics, seed)
+        a = np.degrees(np.arctan2(*(ex.xy_cmd - c)[::-1]))
+        starts.append(a)
+        dirs.append(ex.rim_dir)
+        assert ex.rim_left == 1
+    assert all(-130 <= a <= -105 for a in starts) and len(set(np.round(starts, 3))) > 1 and set(dirs) == {1.0}
+    free = []
+    for seed in range(6):
+        ex = ScriptedExpert()
+        ex.reset(env.physics, seed)
+        free.append((np.degrees(np.arctan2(*(ex.xy_cmd - c)[::-1])), ex.rim_dir))
+    assert not all(-130 <= a <= -105 for a, _ in free) and {d for _, d in free} == {1.0, -1.0}
+    env.close()
