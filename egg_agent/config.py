@@ -209,6 +209,30 @@ def _check(cond: bool, key: str, expected: str, found) -> None:
         raise ConfigError(f"{key}: expected {expected}, got {found!r}")
 
 
+def _validate_expert(overrides) -> None:
+    """``collect.expert``: names and types of :class:`envs.expert.ExpertConfig` fields."""
+    import dataclasses
+
+    from envs.expert import ExpertConfig
+
+    fields = {f.name: f for f in dataclasses.fields(ExpertConfig)}
+    overrides = OmegaConf.to_container(overrides, resolve=True) if OmegaConf.is_config(overrides) else overrides
+    for key, value in dict(overrides or {}).items():
+        _check(key in fields, "collect.expert", f"fields of envs.expert.ExpertConfig ({', '.join(sorted(fields))})", key)
+        default = getattr(ExpertConfig(), key)
+        if isinstance(default, tuple):
+            ok = isinstance(value, (list, tuple)) and len(value) == len(default) and \
+                all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+            _check(ok, f"collect.expert.{key}", f"a list of {len(default)} numbers", value)
+        elif isinstance(default, bool):
+            _check(isinstance(value, bool), f"collect.expert.{key}", "true or false", value)
+        else:
+            _check(isinstance(value, (int, float)) and not isinstance(value, bool), f"collect.expert.{key}", "a number", value)
+    if "rim_direction" in (overrides or {}):
+        _check(overrides["rim_direction"] in (-1, 0, 1), "collect.expert.rim_direction", "-1, 0 (drawn) or 1",
+               overrides["rim_direction"])
+
+
 def validate(cfg: DictConfig) -> None:
     """Range checks the schema's types cannot express; raises ConfigError naming the key."""
     from egg_agent.modules.config import validate as validate_model
@@ -229,6 +253,7 @@ def validate(cfg: DictConfig) -> None:
     _check(c.workers >= 1, "collect.workers", "an integer >= 1", c.workers)
     _check(c.mode in ("expert", "replay", "random"), "collect.mode", "one of ['expert', 'replay', 'random']", c.mode)
     _check(c.frames_per_worker >= 1, "collect.frames_per_worker", "an integer >= 1", c.frames_per_worker)
+    _validate_expert(c.expert)
     e = cfg.eval
     _check(e.trials >= 1, "eval.trials", "an integer >= 1", e.trials)
     _check(e.safety.max_step_rad >= 0, "eval.safety.max_step_rad", "a number >= 0 (0: no limit)", e.safety.max_step_rad)

@@ -8,7 +8,8 @@ subprocess, each in its own run dir under one pipeline folder::
 
 The policy is evaluated next to two baselines on the same episodes (same seeds): the scripted expert
 (``eval.policy=expert``, an upper reference) and a random policy (``eval.policy=random``, uniform joint
-targets around the home pose). ``report`` then reads the pipeline folder and puts the three side by side.
+targets around the home pose); neither looks at the camera, so they run with ``env.render_images=false``
+(black frames, ~15% faster). ``report`` then reads the pipeline folder and puts the three side by side.
 
 ``python -m egg_agent.pipeline [--experiment quickstart] [--out DIR] [extra hydra overrides...]`` runs it;
 the last line printed is ``report: <path to index.md>``.
@@ -71,7 +72,8 @@ def run_pipeline(experiment: str = "quickstart", out: str | os.PathLike | None =
                                 root / "evaluate", log)
     for base in ("expert", "random"):
         if base in steps:
-            dirs[base] = _cmd("evaluate", [*exp, f"eval.policy={base}", "eval.figures=false"], root / base, log)
+            dirs[base] = _cmd("evaluate", [*exp, f"eval.policy={base}", "eval.figures=false", "env.render_images=false"],
+                              root / base, log)
     index = None
     if "report" in steps:
         rep = _cmd("report", [*exp, f"report.path={root}", "report.evaluate=false", *demo], root / "report", log)

@@ -70,6 +70,9 @@ class EnvConfig:
     render_height: int = 192
     render_width: int = 192
     image_size: int = 128
+    render_images: bool = True
+    """False: the camera is not rendered and both image observations are black frames, for runs where nothing
+    looks at them (the scripted expert's and random baselines; rendering is ~15% of a 64 px step)."""
     trim_margin: float = 0.01
     """Extra margin (m) around the pan rim for the trimmed crop."""
 

@@ -485,9 +485,11 @@ class EggPhysics(dm_mujoco.Physics):
         import cv2
 
         cfg = self.cfg
+        s = cfg.image_size
+        if not cfg.render_images:
+            return np.zeros((3, s, s), np.uint8), np.zeros((3, s, s), np.uint8)
         frame = self.render_frame()
         r0, r1, c0, c1 = self.trim_box()
-        s = cfg.image_size
         whole = cv2.resize(frame, (s, s), interpolation=cv2.INTER_AREA)
         trimmed = cv2.resize(np.ascontiguousarray(frame[r0:r1, c0:c1]), (s, s), interpolation=cv2.INTER_LINEAR)
         return np.ascontiguousarray(whole.transpose(2, 0, 1)), np.ascontiguousarray(trimmed.transpose(2, 0, 1))

@@ -239,6 +239,25 @@ def test_same_seed_same_episode_different_seed_differs():
     assert not np.allclose(pa, pc)
 
 
+def test_render_images_off_gives_black_frames_and_the_same_physics():
+    def run(render):
+        env = make_egg_env(seed=5, render_images=render, image_size=32, **SMALL)
+        td = env.reset()
+        pol = CirclePolicy(env, stir_steps=10)
+        for _ in range(4):
+            td = env.step(pol(td))["next"]
+        return td, env.physics.particle_pos()
+
+    on, pos_on = run(True)
+    off, pos_off = run(False)
+    for view in ("whole", "trimmed"):
+        img_on, img_off = on["observation", "image", view], off["observation", "image", view]
+        assert img_off.shape == img_on.shape == (3, 32, 32) and img_off.dtype == img_on.dtype
+        assert int(img_off.max()) == 0 and int(img_on.max()) > 0
+    assert (on["observation", "joint_angle"] == off["observation", "joint_angle"]).all()
+    assert np.array_equal(pos_on, pos_off)
+
+
 def test_nonfinite_action_holds_last_command():
     env = make_egg_env(seed=0, **SMALL)
     td = env.reset()

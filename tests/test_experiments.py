@@ -1,0 +1,49 @@
+"""Every experiment config composes and passes validation; collect.expert overrides are checked."""
+
+from __future__ import annotations
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+
+from egg_agent.config import register, validate
+from egg_agent.errors import ConfigError
+from tests.conftest import ROOT
+
+EXPERIMENTS = sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml"))
+
+
+def _compose(*overrides):
+    register()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["command=train", *overrides])
+    GlobalHydra.instance().clear()
+    return cfg
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_experiment_composes_and_validates(name):
+    cfg = _compose(f"+experiment={name}")
+    validate(cfg)
+    assert cfg.name == name
+
+
+def test_demo_experiments_use_a_consistent_start():
+    from envs.expert import expert_config
+
+    for name in ("quickstart", "paper_cpu"):
+        ex = expert_config(dict(_compose(f"+experiment={name}").collect.expert))
+        lo, hi = ex.approach_angle_deg
+        assert hi - lo <= 30 and ex.rim_direction in (-1, 1) and ex.rim_circles[0] == ex.rim_circles[1]
+
+
+@pytest.mark.parametrize("override,needle", [
+    ("+collect.expert.no_such_field=1", "collect.expert"),
+    ("+collect.expert.approach_angle_deg=[10]", "collect.expert.approach_angle_deg"),
+    ("+collect.expert.rim_direction=2", "collect.expert.rim_direction"),
+    ("+collect.expert.speed=fast", "collect.expert.speed"),
+])
+def test_bad_expert_override_is_a_config_error(override, needle):
+    with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
+        validate(_compose(override))
