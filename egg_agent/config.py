@@ -215,22 +215,22 @@ def _validate_expert(overrides) -> None:
 
     from envs.expert import ExpertConfig
 
-    fields = {f.name: f for f in dataclasses.fields(ExpertConfig)}
-    overrides = OmegaConf.to_container(overrides, resolve=True) if OmegaConf.is_config(overrides) else overrides
-    for key, value in dict(overrides or {}).items():
-        _check(key in fields, "collect.expert", f"fields of envs.expert.ExpertConfig ({', '.join(sorted(fields))})", key)
-        default = getattr(ExpertConfig(), key)
+    defaults = ExpertConfig()
+    names = sorted(f.name for f in dataclasses.fields(ExpertConfig))
+    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
+    overrides = OmegaConf.to_container(overrides, resolve=True) if OmegaConf.is_config(overrides) else dict(overrides or {})
+    for key, value in overrides.items():
+        _check(key in names, "collect.expert", f"fields of envs.expert.ExpertConfig ({', '.join(names)})", key)
+        default, where = getattr(defaults, key), f"collect.expert.{key}"
         if isinstance(default, tuple):
-            ok = isinstance(value, (list, tuple)) and len(value) == len(default) and \
-                all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-            _check(ok, f"collect.expert.{key}", f"a list of {len(default)} numbers", value)
+            ok = isinstance(value, (list, tuple)) and len(value) == len(default) and all(map(number, value))
+            _check(ok, where, f"a list of {len(default)} numbers", value)
         elif isinstance(default, bool):
-            _check(isinstance(value, bool), f"collect.expert.{key}", "true or false", value)
+            _check(isinstance(value, bool), where, "true or false", value)
         else:
-            _check(isinstance(value, (int, float)) and not isinstance(value, bool), f"collect.expert.{key}", "a number", value)
-    if "rim_direction" in (overrides or {}):
-        _check(overrides["rim_direction"] in (-1, 0, 1), "collect.expert.rim_direction", "-1, 0 (drawn) or 1",
-               overrides["rim_direction"])
+            _check(number(value), where, "a number", value)
+        if key == "rim_direction":
+            _check(value in (-1, 0, 1), where, "-1, 0 (drawn) or 1", value)
 
 
 def validate(cfg: DictConfig) -> None:
