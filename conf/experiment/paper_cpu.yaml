@@ -2,10 +2,10 @@
 # The paper's data design (4 training mixtures x 2 heats x 4 demos = 32), model sizes (Table I/II: CAE
 # 3 conv 8/16/32, FC 1000, MID 20/30; Cf 30 tau 5, Cs 7 tau 32) and feedback rates (0.8 motor, 0.6 others),
 # with the epochs cut so that collect + train fit in about 90 min on a 2-core CPU (paper: 1,500 CAE and
-# 20,000 MTRNN epochs, see `paper`). A full CAE pass over the 32 demos' 11,300 frames at 128 px costs
-# about 4 min here (21 ms per frame for both views, measured), so each CAE epoch trains on a random 1/8
-# of the frames (40 epochs = 5 passes, ~20-45 min); 3,000 MTRNN epochs of 4 batches ~13 min. Evaluation as in Tables III/IV: 5 trials per condition, trained and
-# untrained mixtures (override eval.ingredients for one table).
+# 20,000 MTRNN epochs, see `paper`). Measured here on the 32 demos (11,333 frames at 128 px): a CAE
+# epoch on 1/8 of the frames takes 34 s (so a full pass ~4.5 min), an MTRNN epoch 0.09 s. With each CAE
+# epoch on a random 1/4 of the frames: collect ~8 min + CAE 40 epochs ~45 min + MTRNN 10,000 epochs
+# ~15 min = ~70 min.
 name: paper_cpu
 model:
   attention: true
@@ -21,9 +21,9 @@ collect:
   workers: 2
 train:
   cae_epochs: 40
-  cae_frame_stride: 8
-  mtrnn_epochs: 3000
-  checkpoint_every: 500
+  cae_frame_stride: 4
+  mtrnn_epochs: 10000
+  checkpoint_every: 1000
   log_every: 50
 eval:
   ingredients: [plain, seaweed, corn, sausage, soy_sauce, red_food_colouring, bamboo_shoots, cheese, minced_meat, spinach]
