@@ -343,6 +343,7 @@ class SafetyGuard(Transform):
 def make_eval_env(schedule, env_cfg: dict, state_sizes: dict | None = None, safety: dict | None = None,
                   pad_overrides: dict | None = None, threads: int = 1, expert: dict | None = None):
     """``TransformedEnv(ScheduledEggEnv, [InitTracker, (ExpertTransform), SafetyGuard, MTRNN primer])``;
+    ``safety``: ``eval.safety`` fields (those missing take :class:`egg_agent.config.SafetyConfig`'s defaults);
     ``expert`` (a dict of ExpertConfig fields, or None): run the scripted expert in the env for the
     ``expert`` baseline policy."""
     from torchrl.envs import InitTracker, TransformedEnv
@@ -350,11 +351,13 @@ def make_eval_env(schedule, env_cfg: dict, state_sizes: dict | None = None, safe
 
     torch.set_num_threads(int(threads))
     base = ScheduledEggEnv(schedule, env_cfg, pad_overrides)
-    safety = dict(safety or {})
+    from egg_agent.config import SafetyConfig
+
+    safety = {**asdict(SafetyConfig()), **dict(safety or {})}  # the eval.safety defaults, one source
     lo, hi = base.action_spec.space.low, base.action_spec.space.high
-    guard = SafetyGuard(lo, hi, torque_limit=base.torque_limit, torque_fraction=float(safety.get("torque_fraction", 1.0)),
-                        margin=float(safety.get("joint_margin_rad", 0.0)), out_of_range=str(safety.get("out_of_range", "hold")),
-                        max_step_rad=float(safety.get("max_step_rad", 0.0)))
+    guard = SafetyGuard(lo, hi, torque_limit=base.torque_limit, torque_fraction=float(safety["torque_fraction"]),
+                        margin=float(safety["joint_margin_rad"]), out_of_range=str(safety["out_of_range"]),
+                        max_step_rad=float(safety["max_step_rad"]))
     ts = [InitTracker()]
     if expert is not None:
         from envs.expert import ExpertTransform, expert_config

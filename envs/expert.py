@@ -283,7 +283,7 @@ class ScriptedExpert:
         self.flip_fraction = cfg.flip_fraction * jit()
         self.pause = int(rng.integers(cfg.start_pause[0], cfg.start_pause[1] + 1))
         self.rim_left = int(rng.integers(cfg.rim_circles[0], cfg.rim_circles[1] + 1))
-        flip = rng.uniform() < 0.5
+        flip = rng.uniform() < 0.5  # drawn whatever rim_direction is: the later draws stay the same
         self.rim_dir = float(cfg.rim_direction) if cfg.rim_direction else (1.0 if flip else -1.0)
         self.n_motions = 0
         self.n_flips = 0
