@@ -21,6 +21,11 @@ from omegaconf import DictConfig, OmegaConf
 from egg_agent.data.config import DataConfig, validate_data_config
 from egg_agent.errors import ConfigError
 from egg_agent.modules.config import ModelConfig
+
+STROKE_PATTERNS = ("adaptive", "rose")
+"""Values of ``collect.expert.stroke_pattern`` (:class:`envs.expert.ExpertConfig`)."""
+MOTOR_TARGETS = ("action", "joint_angle")
+"""Values of ``train.motor_target``."""
 from envs.config import EnvConfig
 
 STAGES = ("cae", "features", "mtrnn")
@@ -43,6 +48,12 @@ class TrainConfig:
     #: std of Gaussian noise added to the MTRNN's inputs T[t] in training (normalised units; 0 = off), the
     #: targets T[t+1] stay clean: a policy that has seen perturbed inputs drifts less in closed loop
     input_noise: float = 0.0
+    #: what the motor part of the target T[t+1] is: "action" (the joint command sent at step t: the sim
+    #: expert's targets; in the paper's real logs the next step's angles, so the same as "joint_angle"
+    #: there) or "joint_angle" (the measured angles at t+1, Eq. 11 read literally). The policy's motor
+    #: prediction is sent as the next command; the sim's position servos lag behind their command, so
+    #: a policy trained on measured angles under-drives the arm (its strokes shrink and slow down)
+    motor_target: str = "action"
     #: clip the global gradient norm (0 = off)
     grad_clip: float = 0.0
     #: write a checkpoint every N epochs of a stage (and always at the end of a stage)
@@ -227,6 +238,8 @@ def _validate_expert(overrides) -> None:
             _check(ok, where, f"a list of {len(default)} numbers", value)
         elif isinstance(default, bool):
             _check(isinstance(value, bool), where, "true or false", value)
+        elif isinstance(default, str):
+            _check(value in STROKE_PATTERNS, where, f"one of {list(STROKE_PATTERNS)}", value)
         else:
             _check(number(value), where, "a number", value)
         if key == "rim_direction":
@@ -245,6 +258,7 @@ def validate(cfg: DictConfig) -> None:
         _check(t[key] >= (0 if key.endswith("epochs") else 1), f"train.{key}", "a positive integer", t[key])
     _check(t.cae_threads >= 0, "train.cae_threads", "an integer >= 0 (0: all cores)", t.cae_threads)
     _check(t.input_noise >= 0, "train.input_noise", "a number >= 0 (0: off)", t.input_noise)
+    _check(t.motor_target in MOTOR_TARGETS, "train.motor_target", f"one of {list(MOTOR_TARGETS)}", t.motor_target)
     for key in ("lr", "cae_lr"):
         _check(t[key] > 0, f"train.{key}", "a positive number", t[key])
     _check(t.logger in LOGGERS, "train.logger", f"one of {list(LOGGERS)}", t.logger)

@@ -24,6 +24,11 @@ id    phase       what the turner does
 6     hold        at the home pose (the task ends the episode after ``home_hold_steps``)
 ====  ==========  ==================================================================================
 
+With ``stroke_pattern="rose"`` phases 2-4 are replaced by one regular pattern: petals of a rose curve through
+the pan centre, the pattern turning a little after every rose (phase ``stir`` while the egg is mostly raw,
+``flip`` afterwards); the egg's state then decides only when to go home (phase 5). It is the pattern for
+behaviour cloning: where an adaptive stroke goes depends on privileged state the camera shows only roughly.
+
 Safety: blade points below the rim stay inside the pan wall (blade geometry read from the compiled model),
 joint commands change by at most ``max_joint_step`` per step, IK is local (small steps from the current
 command: no jumps between arm configurations), and the expert eases off upwards when a joint torque nears
@@ -197,6 +202,21 @@ class ExpertConfig:
     """Relative per-episode jitter of ``cut_block_cm`` and ``flip_fraction``."""
     give_up_steps: int = 30
     """Go home at the latest this many steps before the time limit."""
+
+    stroke_pattern: str = "adaptive"
+    """How the turner stirs after the rim circles: ``"adaptive"`` (the phases above: each stroke's target is
+    chosen from the egg's state) or ``"rose"`` (a regular stroke pattern: petals of a rose curve through
+    the pan centre, turning by ``rose_precession_deg`` per rose; the egg decides only when to go home).
+    The regular pattern is for behaviour cloning: where an adaptive stroke goes depends on privileged
+    state (the thickest / most exposed spot) a regression policy cannot tell apart and averages out."""
+    rose_petals: int = 3
+    """Petals of the rose curve r = R cos(k theta) (k odd: k petals per half turn)."""
+    rose_precession_deg: float = 0.0
+    """Turn (deg, in the rim circles' direction) of the pattern after every full rose.  0: the same rose
+    every time, a limit cycle (measured: 8/8 expert successes on the quickstart's conditions with 0 and
+    with 20; the egg moves into the gaps between petals)."""
+    rose_spacing: float = 0.025
+    """Waypoint spacing along the rose (m)."""
 
     random_duration: tuple = (180, 360)
     """Random-motion baseline (``egg_agent.baselines``): range of steps before it goes home."""
@@ -536,6 +556,30 @@ class ScriptedExpert:
         self.rim_left -= 1
         self.plan = _Plan("rim", pts)
 
+    def _plan_rose(self, phase: str) -> None:
+        """Half a petal of the regular pattern r = R cos(k theta) (R: ``radius - reach_margin``), on the
+        floor: from a petal tip in to the pan centre, or from the centre out to the next tip; the pattern
+        turns by ``rose_precession_deg`` after every ``rose_petals`` petals.  The expert decides to go home
+        only at the centre (:meth:`_next_plan`): the rim circles end at a petal tip, so going home never
+        starts where the pattern itself starts.  Phase ``stir`` while the egg is still mostly raw, ``flip``
+        afterwards (the same motion: the phase only labels the egg's state)."""
+        cfg = self.cfg
+        k = int(cfg.rose_petals)
+        R = self.radius - cfg.reach_margin
+        h = self.n_motions - 1  # half petals done so far (n_motions counts this one)
+        j = h // 2
+        base = self.rim_start + self.rim_dir * math.radians(cfg.rose_precession_deg) * (j // k)
+        th0 = (j % k) * math.pi / k + (h % 2) * math.pi / (2 * k)
+        n = max(2, int(math.ceil(1.3 * R / cfg.rose_spacing)))  # a half petal is a little longer than R
+        pts = []
+        for i in range(1, n + 1):
+            th = th0 + (math.pi / (2 * k)) * i / n
+            r = R * math.cos(k * th)
+            a = base + self.rim_dir * th
+            xy = self.centre + r * np.array([math.cos(a), math.sin(a)])
+            pts.append(self._pt(xy, cfg.stir_height, self.delta_cmd, jitter=i < n))
+        self.plan = _Plan(phase, pts)
+
     def _plan_stir(self, physics, phase: str = "stir") -> None:
         """A sweep through the thickest (or least cooked) part, towards the emptiest side."""
         cfg = self.cfg
@@ -658,7 +702,8 @@ class ScriptedExpert:
         cfg = self.cfg
         if self.rim_left > 0:
             return self._plan_rim()
-        if self.time_limit - self.t <= cfg.give_up_steps or self._ready_to_finish(physics):
+        at_tip = cfg.stroke_pattern == "rose" and self.n_motions % 2 == 0  # rose: go home from the centre only
+        if not at_tip and (self.time_limit - self.t <= cfg.give_up_steps or self._ready_to_finish(physics)):
             return self._start_return()
         egg = physics.egg_mask() & physics.in_pan()
         if not egg.any():
@@ -667,6 +712,8 @@ class ScriptedExpert:
         set_frac = float((done >= physics.cfg.sticky_doneness).mean())
         cooked_frac = float((done >= physics.cfg.cooked_doneness).mean())
         self.n_motions += 1
+        if cfg.stroke_pattern == "rose":
+            return self._plan_rose("stir" if set_frac < self.flip_fraction else "flip")
         if set_frac < self.flip_fraction:
             return self._plan_stir(physics)
         # burn risk first: scoop/push the most exposed part (a push moves its whole block)
@@ -681,7 +728,10 @@ class ScriptedExpert:
         return self._plan_flip(physics)
 
     def _start_return(self) -> None:
-        self.plan = _Plan("return", [self._wp(self.xy_cmd, self.cfg.lift_height + 0.03, self.delta_cmd, True)])
+        """Lift (with the regular ``rose`` pattern straight up from the pan centre, where it decides to go
+        home: the way home always starts from the same pose, clear of the rim), then go home in joint space."""
+        cfg = self.cfg
+        self.plan = _Plan("return", [self._wp(self.xy_cmd, cfg.lift_height + 0.03, self.delta_cmd, True)])
 
     # ------------------------------------------------------------------ control step
     def _home_step(self) -> tuple[np.ndarray, int]:

@@ -39,6 +39,7 @@ def test_config_errors_are_one_line(tmp_path):
     _one_line_error(run_cli("collect", "collect.mode=teleop", cwd=tmp_path), "collect.mode", "teleop")
     _one_line_error(run_cli("train", "train.cae_frame_stride=0", cwd=tmp_path), "train.cae_frame_stride")
     _one_line_error(run_cli("train", "train.input_noise=-1", cwd=tmp_path), "train.input_noise")
+    _one_line_error(run_cli("train", "train.motor_target=velocity", cwd=tmp_path), "train.motor_target", "velocity")
     _one_line_error(run_cli("evaluate", "eval.safety.max_step_rad=-0.1", cwd=tmp_path), "eval.safety.max_step_rad")
     assert not (tmp_path / "outputs").exists()  # nothing was started
 

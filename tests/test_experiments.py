@@ -36,6 +36,7 @@ def test_demo_experiments_use_a_consistent_start():
         ex = expert_config(dict(_compose(f"+experiment={name}").collect.expert))
         lo, hi = ex.approach_angle_deg
         assert hi - lo <= 30 and ex.rim_direction in (-1, 1) and ex.rim_circles[0] == ex.rim_circles[1]
+        assert ex.stroke_pattern == "rose"  # the regular stroke pattern (the egg decides only when to finish)
 
 
 @pytest.mark.parametrize("override,needle", [
@@ -43,6 +44,7 @@ def test_demo_experiments_use_a_consistent_start():
     ("+collect.expert.approach_angle_deg=[10]", "collect.expert.approach_angle_deg"),
     ("+collect.expert.rim_direction=2", "collect.expert.rim_direction"),
     ("+collect.expert.speed=fast", "collect.expert.speed"),
+    ("+collect.expert.stroke_pattern=spiral", "collect.expert.stroke_pattern"),
 ])
 def test_bad_expert_override_is_a_config_error(override, needle):
     with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):

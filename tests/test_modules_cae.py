@@ -44,7 +44,7 @@ def test_cae_relu_output_option():
 
 def test_encoder_module_uint8_and_leading_dims():
     torch.manual_seed(0)
-    cae = CAE(CAEConfig(image_size=16, fc_hidden=8), mid=20)
+    cae = CAE(CAEConfig(image_size=16, fc_hidden=8), mid=20).eval()  # (batch norm: per-frame in eval mode)
     enc = make_encoder_module(cae, "whole")
     img = torch.randint(0, 256, (2, 3, 3, 16, 16), dtype=torch.uint8)
     td = enc(TensorDict({("observation", "image", "whole"): img}, [2, 3]))
@@ -54,3 +54,57 @@ def test_encoder_module_uint8_and_leading_dims():
         torch.testing.assert_close(feat[1, 2], cae.encoder((img[1, 2].float() / 255).unsqueeze(0))[0])
     with pytest.raises(ValueError, match="expected images"):
         cae.encode(torch.zeros(1, 3, 8, 8))
+
+
+def _near_identical_frames(n: int = 64, size: int = 16) -> torch.Tensor:
+    """A static scene with a small moving blob: frames that differ little, like the sim's head camera."""
+    g = torch.Generator().manual_seed(0)
+    base = torch.rand(3, size, size, generator=g) * 0.5 + 0.25
+    x = base.expand(n, 3, size, size).clone()
+    for i in range(n):
+        r, c = (i * 3) % (size - 3), (i * 5) % (size - 3)
+        x[i, :, r:r + 3, c:c + 3] = 0.95
+    return x
+
+
+@pytest.mark.parametrize("norm,informative", [("batch", True), ("none", False)])
+def test_latent_batch_norm_keeps_the_features_informative(norm, informative):
+    """Table I's plain sigmoid latent saturates on frames that differ little (every feature -> 1 for every
+    frame: the features carry nothing); the latent batch normalisation keeps them varying."""
+    torch.manual_seed(0)
+    cae = CAE(CAEConfig(image_size=16, fc_hidden=64, latent_norm=norm), mid=8)
+    x = _near_identical_frames()
+    opt = torch.optim.Adam(cae.parameters(), lr=1e-3)
+    g = torch.Generator().manual_seed(1)
+    for _ in range(150):
+        xb = x[torch.randint(0, len(x), (16,), generator=g)]
+        loss = torch.nn.functional.mse_loss(cae(xb)[0], xb)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        z = cae.eval().encode(x)
+    spread = float(z.std(0).mean())
+    assert (spread > 0.05) == informative, spread
+
+
+def test_latent_batch_norm_is_folded_for_inference():
+    from egg_agent.modules.cae import DeployedEncoders, latent_linear
+
+    torch.manual_seed(0)
+    cae = CAE(CAEConfig(image_size=16, fc_hidden=8), mid=6)
+    bn = next(m for m in cae.encoder if isinstance(m, torch.nn.BatchNorm1d))
+    with torch.no_grad():  # non-trivial statistics and affine parameters, as after training
+        bn.running_mean.uniform_(-2, 2)
+        bn.running_var.uniform_(0.5, 3)
+        bn.weight.uniform_(0.5, 2)
+        bn.bias.uniform_(-1, 1)
+    cae.eval()
+    img = torch.randint(0, 256, (4, 3, 16, 16), dtype=torch.uint8)
+    h = cae.encoder[:-3](img.float() / 255)  # up to the last FC layer's input
+    fc = [m for m in cae.encoder if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        torch.testing.assert_close(latent_linear(cae)(h), bn(fc(h)))
+        dep = DeployedEncoders({"whole": cae})
+        out = dep(TensorDict({("observation", "image", "whole"): img}, [4]))["observation", "feature", "whole"]
+        torch.testing.assert_close(out, cae.encode(img), atol=1e-5, rtol=1e-4)

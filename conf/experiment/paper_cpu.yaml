@@ -11,10 +11,10 @@ model:
   attention: true
   feedback: {motor: 0.8, torque: 0.6, tactile: 0.6, image: 0.6}
 collect:
-  # a consistent start (the approach reaches the rim on the arm's side, one counter-clockwise rim circle):
-  # which start a demo takes is not visible in the observations, so varied starts average out in
-  # behaviour cloning (policies from all-round starts drove the blade onto the rim: torque-limit)
-  expert: {approach_angle_deg: [-130, -105], rim_direction: 1, rim_circles: [1, 1]}
+  # the quickstart's imitable demos (consistent start, regular rose strokes, see quickstart.yaml); with
+  # reach_margin 0.05 this expert succeeded 20/20 on all 10 mixtures x 2 heats (one trial each)
+  expert: {approach_angle_deg: [-130, -105], rim_direction: 1, rim_circles: [1, 1], stroke_pattern: rose,
+           stir_height: 0.008, reach_margin: 0.05}
   ingredients: [plain, seaweed, corn, sausage]
   heats: [180, 190]
   trials: 4

@@ -213,24 +213,37 @@ class Trainer:
             self.save("mtrnn", 0, {})
 
     # -- stage: mtrnn -----------------------------------------------------------------------------
-    def io_sequences(self, ds: EggDataset) -> tuple[torch.Tensor, torch.Tensor]:
-        """T [B, Tmax, D] (normalised, Eq. 5) and the valid-step mask [B, Tmax] of whole episodes."""
+    def io_sequences(self, ds: EggDataset) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Whole episodes: T [B, Tmax, D] (normalised, Eq. 5: the inputs), the targets [B, Tmax, D] (T, with
+        the motor part of step t+1 the command of step t when ``train.motor_target="action"``) and the
+        valid-step mask [B, Tmax]."""
         views = [IMAGE_VIEWS[m] for m in self.model_cfg.modalities if m in IMAGE_VIEWS]
         keys = [("observation", "joint_angle")]
         keys += [k for m, k in (("torque", ("observation", "joint_torque")), ("tactile", ("observation", "tactile")))
                  if m in self.model_cfg.modalities]
         keys += [("observation", "feature", v) for v in views]
-        td, mask = ds.padded_episodes(keys=keys)
+        by_action = self.cfg.train.motor_target == "action" and "motor" in self.model_cfg.modalities
+        if by_action and not ds.has_key("action"):
+            raise DataError(f"{ds.root}: train.motor_target=action needs the 'action' of every step (the data have "
+                            "none: use train.motor_target=joint_angle)")
+        td, mask = ds.padded_episodes(keys=keys + (["action"] if by_action else []))
         io = make_io_module(self.model_cfg, self.norm, self.model, image_input="feature")
         with torch.no_grad():
             T = io(td.clone()).get(IO_KEY).contiguous()
-        return T, mask
+            target = T
+            if by_action:
+                cmd = td.clone().set(("observation", "joint_angle"), td.get("action"))
+                (_, a, b), = [m for m in io_layout(self.model_cfg) if m[0] == "motor"]
+                target = T.clone()
+                target[:, 1:, a:b] = io(cmd).get(IO_KEY)[:, :-1, a:b]
+        return T, target, mask
 
     def stage_mtrnn(self) -> None:
         t, d = self.cfg.train, self.cfg.data
         if self.image_views() and "features" not in self.done:
             raise ConfigError("train.stages: the mtrnn stage needs image features: add 'features' (and 'cae')")
-        T, mask = self.io_sequences(self.ds)
+        T, target, mask = self.io_sequences(self.ds)
+        D = T.shape[-1]
         opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
         start, optim_state = self._resume_point("mtrnn")
         if optim_state:
@@ -241,11 +254,11 @@ class Trainer:
         self.model.mtrnn.train()
         for epoch in range(start, t.mtrnn_epochs):
             sums, n = {}, 0
-            for xb, mb in self.batches(T, mask, batch):
-                noisy = None
-                if t.input_noise > 0:  # inputs only: the targets stay the clean T[t+1]
-                    noisy = xb + t.input_noise * torch.randn(xb.shape, generator=self.gen)
-                loss, per = mtrnn_loss(self.model.mtrnn, xb, mb, impl=impl, inputs=noisy)
+            for both, mb in self.batches(torch.cat([T, target], -1), mask, batch):
+                xb, tb = both[..., :D], both[..., D:]
+                if t.input_noise > 0:  # inputs only: the targets stay clean
+                    xb = xb + t.input_noise * torch.randn(xb.shape, generator=self.gen)
+                loss, per = mtrnn_loss(self.model.mtrnn, tb, mb, impl=impl, inputs=xb)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if t.grad_clip > 0:
@@ -299,11 +312,11 @@ class Trainer:
         if missing:
             raise DataError(f"data.eval_dirs: the held-out data lack {missing}, which the model uses")
         self.encode_features(ds)
-        T, mask = self.io_sequences(ds)
+        T, target, mask = self.io_sequences(ds)
         self.model.mtrnn.eval()
         y = mtrnn_predict(self.model.mtrnn, T, impl="fast" if self.cfg.train.fused else "plain")
         valid = mask[:, 1:] & mask[:, :-1]
-        per = masked_modality_mse(y[:, :-1], T[:, 1:], valid, io_layout(self.model_cfg))
+        per = masked_modality_mse(y[:, :-1], target[:, 1:], valid, io_layout(self.model_cfg))
         return {k: (float(per[k]) if k in per else None) for k in ("total", "motor", "torque", "tactile", "image")}
 
     @torch.no_grad()

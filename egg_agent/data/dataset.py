@@ -94,6 +94,10 @@ class EggDataset:
         p = Path(self.episodes[i]["path"])
         return p if p.is_absolute() else self.root / p
 
+    def has_key(self, key) -> bool:
+        """Whether every episode stores ``key`` (a tensordict key, e.g. ``"action"``)."""
+        return S.key_str(key) in self._stored_keys()
+
     def _stored_keys(self) -> set[str]:
         """Keys (``key_str`` form) present in every episode, plus added features."""
         common = None

@@ -37,7 +37,10 @@ class CAE(nn.Module):
         enc: list[nn.Module] = []
         for cin, cout in zip(ch[:-1], ch[1:]):
             enc += [nn.Conv2d(cin, cout, k, s, pad), nn.ReLU()]
-        enc += [nn.Flatten(), nn.Linear(flat, int(cfg.fc_hidden)), nn.ReLU(), nn.Linear(int(cfg.fc_hidden), mid), nn.Sigmoid()]
+        enc += [nn.Flatten(), nn.Linear(flat, int(cfg.fc_hidden)), nn.ReLU(), nn.Linear(int(cfg.fc_hidden), mid)]
+        if getattr(cfg, "latent_norm", "none") == "batch":
+            enc.append(nn.BatchNorm1d(mid))
+        enc.append(nn.Sigmoid())
         self.encoder = nn.Sequential(*enc)
         dec: list[nn.Module] = [
             nn.Linear(mid, int(cfg.fc_hidden)), nn.ReLU(), nn.Linear(int(cfg.fc_hidden), flat), nn.ReLU(),
@@ -70,6 +73,23 @@ class CAE(nn.Module):
         want = (3, self.image_size, self.image_size)
         if tuple(x.shape[-3:]) != want:
             raise ValueError(f"CAE: expected images [..., {want[0]}, {want[1]}, {want[2]}], got {tuple(x.shape)}")
+
+
+def latent_linear(cae: CAE) -> nn.Linear:
+    """The encoder's last FC layer with the latent batch normalisation (``latent_norm="batch"``, its running
+    statistics: inference) folded in: ``BN(W h + b) = (g / s) W h + (g / s)(b - mu) + beta``, s = sqrt(var + eps)."""
+    fcs = [m for m in cae.encoder if isinstance(m, nn.Linear)]
+    bns = [m for m in cae.encoder if isinstance(m, nn.BatchNorm1d)]
+    fc = fcs[-1]
+    if not bns:
+        return fc
+    bn = bns[0]
+    with torch.no_grad():
+        k = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        out = nn.Linear(fc.in_features, fc.out_features)
+        out.weight.copy_(fc.weight * k[:, None])
+        out.bias.copy_((fc.bias - bn.running_mean) * k + bn.bias)
+    return out
 
 
 def to_unit_float(x: torch.Tensor) -> torch.Tensor:
@@ -140,7 +160,7 @@ class DeployedEncoders(TensorDictModuleBase):
         heads = []
         for v in self.views:
             fcs = [m for m in caes[v].encoder if isinstance(m, nn.Linear)]
-            fc1, fc2 = fcs[0], fcs[1]
+            fc1, fc2 = fcs[0], latent_linear(caes[v])
             heads.append(nn.ModuleList([quantize_linear(fc1, mode, min_numel), quantize_linear(fc2, mode, min_numel)]))
         self.heads = nn.ModuleList(heads)
 

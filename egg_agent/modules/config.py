@@ -22,6 +22,7 @@ IMAGE_VIEWS = {"image_whole": "whole", "image_trimmed": "trimmed"}
 SENSOR_DIMS = {"torque": 7, "tactile": 4, "motor": 7}
 #: Supported CAE output activations (see :mod:`egg_agent.modules.cae`).
 CAE_OUTPUT_ACTIVATIONS = ["sigmoid", "relu"]
+CAE_LATENT_NORMS = ("batch", "none")
 #: Where the policy takes image features from: encode the raw images, or read precomputed features.
 IMAGE_INPUTS = ["image", "feature"]
 #: Weight formats of the deployed policy's big matrices (see :mod:`egg_agent.modules.quant`).
@@ -42,6 +43,11 @@ class CAEConfig:
     #: Table I lists ReLU for the last deconvolution; sigmoid keeps reconstructions in [0, 1] like the
     #: normalised images (our default, documented deviation). "relu" reproduces the table literally.
     output_activation: str = "sigmoid"
+    #: "batch": batch normalisation of the latent's pre-activation, before its sigmoid (our default,
+    #: documented deviation: without it the latent saturates at 1 for every frame within ~25 Adam steps
+    #: on the sim's camera, whose frames differ little, and the image features carry nothing); folded into
+    #: the FC layer for inference. "none": Table I literally.
+    latent_norm: str = "batch"
 
 
 @dataclass
@@ -129,6 +135,8 @@ def validate(cfg: Any, prefix: str = "model") -> Any:
         _fail(f"{prefix}.cae.image_size", f"a multiple of {2 ** len(ch)} ({len(ch)} stride-2 layers)", size)
     if _get(c, "output_activation") not in CAE_OUTPUT_ACTIVATIONS:
         _fail(f"{prefix}.cae.output_activation", f"one of {CAE_OUTPUT_ACTIVATIONS}", _get(c, "output_activation"))
+    if _get(c, "latent_norm") not in CAE_LATENT_NORMS:
+        _fail(f"{prefix}.cae.latent_norm", f"one of {CAE_LATENT_NORMS}", _get(c, "latent_norm"))
     mods = list(_get(cfg, "modalities"))
     if not mods:
         _fail(f"{prefix}.modalities", f"a non-empty subset of {MODALITY_ORDER}", mods)

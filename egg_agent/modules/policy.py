@@ -139,6 +139,8 @@ def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | N
         views = [IMAGE_VIEWS[m] for m, _, _ in layout if m in IMAGE_VIEWS]
         if views and model is None:
             raise ValueError("make_io_module: image_input='image' needs the model (its CAEs)")
+        for v in views:  # the policy encodes frame by frame: batch-norm running statistics (latent_norm)
+            model.caes[v].eval()
         if views and inference:
             mode = cfg.inference_weights if inference_weights is None else inference_weights
             parts.append(DeployedEncoders({v: model.caes[v] for v in views}, mode, int(cfg.inference_min_numel)))

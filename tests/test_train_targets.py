@@ -1,0 +1,56 @@
+"""``train.motor_target``: what the MTRNN learns to predict as the next motor values (the command sent at
+step t, or the measured angles at t+1), on a real dataset on disk."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
+from data_fixtures import make_episode  # noqa: E402
+
+from egg_agent.commands.train import Trainer, make_model_config  # noqa: E402
+from egg_agent.data import EggDataset, EpisodeWriter  # noqa: E402
+from egg_agent.modules.io import io_layout  # noqa: E402
+from egg_agent.modules.policy import build_model  # noqa: E402
+from tests.test_experiments import _compose  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def ds(tmp_path_factory):
+    root = tmp_path_factory.mktemp("targets") / "d"
+    w = EpisodeWriter(root, image_size=None)
+    for i, T in enumerate((9, 6)):
+        w.append(make_episode(T, seed=i, image_size=None, features=True), {"key": str(i)})
+    return EggDataset(root)
+
+
+def _sequences(ds, tmp_path, target):
+    cfg = _compose("+experiment=smoke", f"train.motor_target={target}")
+    model_cfg = make_model_config(cfg, ds)
+    norm = ds.fit_normalizer(cfg.data.norm)
+    trainer = Trainer(cfg, tmp_path, ds, build_model(model_cfg), model_cfg, norm, torch.Generator(), None)
+    (_, a, b), = [m for m in io_layout(model_cfg) if m[0] == "motor"]
+    return trainer.io_sequences(ds), norm, (a, b)
+
+
+def test_motor_target_is_the_command(ds, tmp_path):
+    (T, target, mask), norm, (a, b) = _sequences(ds, tmp_path, "action")
+    assert mask.sum(1).tolist() == [9, 6]
+    for i, n in enumerate((9, 6)):
+        ep = ds.load_episode(i)
+        # inputs: the measured angles; targets at t+1: the command sent at t (same normalisation)
+        assert torch.allclose(T[i, :n, a:b], norm.normalize("motor", ep["observation", "joint_angle"]), atol=1e-6)
+        assert torch.allclose(target[i, 1:n, a:b], norm.normalize("motor", ep["action"][:-1]), atol=1e-6)
+    other = torch.ones(T.shape[-1], dtype=torch.bool)
+    other[a:b] = False
+    assert torch.equal(target[..., other], T[..., other])  # every other modality: T[t+1] as it is
+    assert not torch.allclose(target[:, 1:, a:b], T[:, 1:, a:b])
+
+
+def test_motor_target_joint_angle_is_eq11_literally(ds, tmp_path):
+    (T, target, _), _, _ = _sequences(ds, tmp_path, "joint_angle")
+    assert torch.equal(target, T)
