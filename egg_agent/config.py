@@ -21,14 +21,13 @@ from omegaconf import DictConfig, OmegaConf
 from egg_agent.data.config import DataConfig, validate_data_config
 from egg_agent.errors import ConfigError
 from egg_agent.modules.config import ModelConfig
+from envs.config import EnvConfig
 
+STAGES = ("cae", "features", "mtrnn")
 STROKE_PATTERNS = ("adaptive", "rose")
 """Values of ``collect.expert.stroke_pattern`` (:class:`envs.expert.ExpertConfig`)."""
 MOTOR_TARGETS = ("action", "joint_angle")
 """Values of ``train.motor_target``."""
-from envs.config import EnvConfig
-
-STAGES = ("cae", "features", "mtrnn")
 LOGGERS = ("csv", "tensorboard")
 
 
