@@ -162,3 +162,23 @@ def test_normalisation_matches_normalizer_including_constant_dims():
     torch.testing.assert_close(td["normalized", "motor"], norm.normalize("motor", x), atol=2e-6, rtol=0)
     y = torch.rand(1, 7) * 1.8 - 0.9
     torch.testing.assert_close(MotorAction(norm, [("motor", 0, 7)])(y), norm.denormalize("motor", y), atol=2e-6, rtol=0)
+
+
+def test_checkpoint_from_before_latent_norm_loads_without_it(tmp_path):
+    """A checkpoint whose config has no cae.latent_norm was built without the latent batch norm."""
+    from dataclasses import asdict, replace
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(cae=CAEConfig(image_size=16, fc_hidden=12, latent_norm="none"),
+                      mtrnn=MTRNNConfig(cf_size=6, cs_size=3))
+    model = build_model(cfg)
+    old = asdict(cfg)
+    del old["cae"]["latent_norm"]
+    path = tmp_path / "old.pt"
+    torch.save({"model": model.state_dict(), "normalizer": _normalizer().state_dict(),
+                "config": json.dumps({"model": old})}, path)
+    _, model2, cfg2, _ = load_policy_checkpoint(path)
+    assert cfg2.cae.latent_norm == "none" and cfg2 == cfg
+    assert not any(isinstance(m, torch.nn.BatchNorm1d) for m in model2.modules())
+    new = build_model(replace(cfg, cae=replace(cfg.cae, latent_norm="batch")))
+    assert sum(isinstance(m, torch.nn.BatchNorm1d) for m in new.modules()) == 2  # one per view

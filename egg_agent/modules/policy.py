@@ -193,7 +193,10 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
     conf = ckpt["config"]
     if isinstance(conf, str):
         conf = json.loads(conf)
-    model_cfg = model_config_from_dict(conf["model"] if "model" in conf else conf)
+    conf = dict(conf["model"] if "model" in conf else conf)
+    if isinstance(conf.get("cae"), Mapping) and "latent_norm" not in conf["cae"]:
+        conf["cae"] = {**conf["cae"], "latent_norm": "none"}  # a checkpoint from before the option: no latent BN
+    model_cfg = model_config_from_dict(conf)
     normalizer = Normalizer.from_state_dict(ckpt["normalizer"])
     with torch.device("meta"):
         model = build_model(model_cfg)
