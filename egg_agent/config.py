@@ -24,8 +24,6 @@ from egg_agent.modules.config import ModelConfig
 from envs.config import EnvConfig
 
 STAGES = ("cae", "features", "mtrnn")
-STROKE_PATTERNS = ("adaptive", "rose")
-"""Values of ``collect.expert.stroke_pattern`` (:class:`envs.expert.ExpertConfig`)."""
 MOTOR_TARGETS = ("action", "joint_angle")
 """Values of ``train.motor_target``."""
 LOGGERS = ("csv", "tensorboard")
@@ -223,9 +221,11 @@ def _validate_expert(overrides) -> None:
     """``collect.expert``: names and types of :class:`envs.expert.ExpertConfig` fields."""
     import dataclasses
 
-    from envs.expert import ExpertConfig
+    from envs.expert import STROKE_PATTERNS, ExpertConfig
 
     defaults = ExpertConfig()
+    choices = {"rim_direction": ((-1, 0, 1), "-1, 0 (drawn) or 1"),
+               "stroke_pattern": (STROKE_PATTERNS, f"one of {list(STROKE_PATTERNS)}")}
     names = sorted(f.name for f in dataclasses.fields(ExpertConfig))
     number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
     overrides = OmegaConf.to_container(overrides, resolve=True) if OmegaConf.is_config(overrides) else dict(overrides or {})
@@ -238,11 +238,11 @@ def _validate_expert(overrides) -> None:
         elif isinstance(default, bool):
             _check(isinstance(value, bool), where, "true or false", value)
         elif isinstance(default, str):
-            _check(value in STROKE_PATTERNS, where, f"one of {list(STROKE_PATTERNS)}", value)
+            _check(isinstance(value, str), where, "a string", value)
         else:
             _check(number(value), where, "a number", value)
-        if key == "rim_direction":
-            _check(value in (-1, 0, 1), where, "-1, 0 (drawn) or 1", value)
+        if key in choices:
+            _check(value in choices[key][0], where, choices[key][1], value)
 
 
 def validate(cfg: DictConfig) -> None:

@@ -89,6 +89,8 @@ def blade_geometry(physics) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 PHASES = ("approach", "rim", "stir", "flip", "cut", "return", "hold")
+STROKE_PATTERNS = ("adaptive", "rose")
+"""Values of :attr:`ExpertConfig.stroke_pattern`."""
 PHASE_ID = {name: i for i, name in enumerate(PHASES)}
 
 
@@ -865,5 +867,5 @@ class ExpertTransform(Transform):
         return observation_spec
 
 
-__all__ = ["PHASES", "PHASE_ID", "ExpertConfig", "expert_config", "ScriptedExpert", "ExpertTransform",
+__all__ = ["PHASES", "PHASE_ID", "STROKE_PATTERNS", "ExpertConfig", "expert_config", "ScriptedExpert", "ExpertTransform",
            "expert_policy"]

@@ -252,9 +252,10 @@ class Trainer:
         batch = min(int(d.batch_episodes), T.shape[0]) if d.slice_len == 0 else int(d.batch_episodes)
         bar = progress(t.mtrnn_epochs - start, "mtrnn", t.progress)
         self.model.mtrnn.train()
+        both_seq = torch.cat([T, target], -1)  # inputs and targets sliced together into minibatches
         for epoch in range(start, t.mtrnn_epochs):
             sums, n = {}, 0
-            for both, mb in self.batches(torch.cat([T, target], -1), mask, batch):
+            for both, mb in self.batches(both_seq, mask, batch):
                 xb, tb = both[..., :D], both[..., D:]
                 if t.input_noise > 0:  # inputs only: the targets stay clean
                     xb = xb + t.input_noise * torch.randn(xb.shape, generator=self.gen)

@@ -38,7 +38,7 @@ class CAE(nn.Module):
         for cin, cout in zip(ch[:-1], ch[1:]):
             enc += [nn.Conv2d(cin, cout, k, s, pad), nn.ReLU()]
         enc += [nn.Flatten(), nn.Linear(flat, int(cfg.fc_hidden)), nn.ReLU(), nn.Linear(int(cfg.fc_hidden), mid)]
-        if getattr(cfg, "latent_norm", "none") == "batch":
+        if cfg.latent_norm == "batch":
             enc.append(nn.BatchNorm1d(mid))
         enc.append(nn.Sigmoid())
         self.encoder = nn.Sequential(*enc)
