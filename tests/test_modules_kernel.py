@@ -55,3 +55,31 @@ def test_input_gradient_matches_plain():
         loss.backward()
         grads[impl] = T.grad
     torch.testing.assert_close(grads["fast"], grads["plain"], atol=1e-6, rtol=1e-4)
+
+
+@pytest.mark.skipif(not any(shutil.which(c) for c in ("cc", "gcc", "clang")), reason="no C compiler")
+def test_kernel_reads_non_contiguous_inputs_and_targets():
+    """Views (inputs and targets sliced from one tensor, as the trainer batches them) give exactly what
+    their contiguous copies give: the kernel must not read a freed temporary copy."""
+    assert mtrnn_fast.backend_name() == "c", mtrnn_ckernel.error()
+    torch.manual_seed(0)
+    cfg = ModelConfig(mtrnn=MTRNNConfig(cf_size=9, cs_size=3))
+    cell = MTRNNCell(io_layout(cfg), cfg.mtrnn, cfg.feedback)
+    both = torch.rand(19, 30, 136) * 1.8 - 0.9
+    x, t = both[..., :68], both[..., 68:]
+    assert not x.is_contiguous()
+    mask = torch.ones(19, 30, dtype=torch.bool)
+    results = []
+    for _ in range(3):
+        torch.rand(19, 30, 68)  # churn the allocator between calls
+        cell.zero_grad()
+        loss, _ = mtrnn_loss(cell, t, mask, "fast", inputs=x)
+        loss.backward()
+        results.append((loss.detach(), {n: p.grad.clone() for n, p in cell.named_parameters()}))
+    cell.zero_grad()
+    ref, _ = mtrnn_loss(cell, t.contiguous(), mask, "fast", inputs=x.contiguous())
+    ref.backward()
+    for loss, grads in results:
+        assert torch.equal(loss, ref.detach())
+        for n, p in cell.named_parameters():
+            assert torch.equal(grads[n], p.grad), n

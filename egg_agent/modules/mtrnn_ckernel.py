@@ -442,7 +442,9 @@ def forward(lib, t_seq, alpha, dec_f, rate_f, dec_s, rate_s, pw: dict, cf: int, 
     x, hs, y = e(steps, nb, d, LANES), e(steps, nb, cf + cs, LANES), e(steps, nb, d, LANES)
     yl, s, a = (e(steps, nb, d, LANES) for _ in range(3)) if attention else (e(16), e(16), e(16))
     y_out = e(b, steps, d)
-    lib.mtrnn_forward(b, steps, d, cf, cs, int(attention), _ptr(t_seq.contiguous()), _ptr(alpha.contiguous()),
+    # contiguous copies bound to names: a temporary would be freed before the kernel reads it
+    t_seq, alpha = t_seq.contiguous(), alpha.contiguous()
+    lib.mtrnn_forward(b, steps, d, cf, cs, int(attention), _ptr(t_seq), _ptr(alpha),
                       dec_f, rate_f, dec_s, rate_s,
                       *[_ptr(pw[k]) for k in ("wa", "ba", "wcf", "bcf", "wcs", "bcs", "wio", "bio")],
                       *[_ptr(k) for k in (x, hs, yl, s, a, y, y_out)])
@@ -459,7 +461,8 @@ def backward(lib, g_y, alpha, dec_f, rate_f, dec_s, rate_s, pw: dict, blk: dict,
     acc = {"wa": z(d, d + cf) if attention else z(1), "ba": z(d) if attention else z(1), "wcf": z(cf, d + h), "bcf": z(cf),
            "wcs": z(cs, h), "bcs": z(cs), "wio": z(d, cf), "bio": z(d)}
     gx = torch.empty(b, steps, d, dtype=torch.float32) if want_gx else None
-    lib.mtrnn_backward(b, steps, d, cf, cs, int(attention), _ptr(g_y.contiguous()), _ptr(alpha.contiguous()),
+    g_y, alpha = g_y.contiguous(), alpha.contiguous()  # (bound to names: see forward)
+    lib.mtrnn_backward(b, steps, d, cf, cs, int(attention), _ptr(g_y), _ptr(alpha),
                        dec_f, rate_f, dec_s, rate_s, *[_ptr(pw[k]) for k in ("waT", "wcfT", "wcsT", "wioT")],
                        *[_ptr(blk[k]) for k in ("x", "h", "yl", "s", "a", "y")],
                        *[_ptr(acc[k]) for k in ("wa", "ba", "wcf", "bcf", "wcs", "bcs", "wio", "bio")],
