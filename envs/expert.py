@@ -24,9 +24,10 @@ id    phase       what the turner does
 6     hold        at the home pose (the task ends the episode after ``home_hold_steps``)
 ====  ==========  ==================================================================================
 
-With ``stroke_pattern="rose"`` phases 2-4 are replaced by one regular pattern: petals of a rose curve through
-the pan centre, the pattern turning a little after every rose (phase ``stir`` while the egg is mostly raw,
-``flip`` afterwards); the egg's state then decides only when to go home (phase 5). It is the pattern for
+With ``stroke_pattern="rose"`` phases 2-4 are replaced by one regular pattern: half petals of a rose curve,
+in from a tip to the pan centre and out to the next tip (by default the same rose every time;
+``rose_precession_deg`` turns it after every rose), phase ``stir`` while the egg is mostly raw, ``flip``
+afterwards; the egg's state then decides only when to go home (phase 5), and only at the centre. It is the pattern for
 behaviour cloning: where an adaptive stroke goes depends on privileged state the camera shows only roughly.
 
 Safety: blade points below the rim stay inside the pan wall (blade geometry read from the compiled model),
