@@ -59,6 +59,11 @@ class TrainConfig:
     logger: str = "csv"
     #: a previous run dir (or a checkpoint file) to continue from
     resume: Optional[str] = None
+    #: a finished train run (dir or checkpoint) whose trained CAEs this run starts from: its ``cae``
+    #: stage is skipped (the features are encoded with them). For ablations that differ only after the
+    #: CAE (``no_attention``, feedback rates): the runs then differ only in what they ablate. Needs the
+    #: same ``model.cae`` settings; ignored when resuming (the checkpoint holds the CAEs)
+    cae_from: Optional[str] = None
     #: torch intra-op threads for the MTRNN stage (1 is fastest for its small matrices here)
     threads: int = 1
     #: torch intra-op threads for the CAE and features stages (0: torch's default, all cores)

@@ -49,3 +49,14 @@ def test_demo_experiments_use_a_consistent_start():
 def test_bad_expert_override_is_a_config_error(override, needle):
     with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
         validate(_compose(override))
+
+
+@pytest.mark.parametrize("base,ablation", [("paper", "no_attention"), ("paper_cpu", "no_attention_cpu")])
+def test_attention_ablation_differs_only_in_the_gate(base, ablation):
+    from omegaconf import OmegaConf
+
+    a = OmegaConf.to_container(_compose(f"+experiment={base}"))
+    b = OmegaConf.to_container(_compose(f"+experiment={ablation}"))
+    assert a["model"].pop("attention") is True and b["model"].pop("attention") is False
+    assert (a.pop("name"), b.pop("name")) == (base, ablation)
+    assert a == b  # same demos, sizes, feedback rates, epochs and evaluation

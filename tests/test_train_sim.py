@@ -28,3 +28,26 @@ def test_train_on_auto_collected_demos(cli, tmp_path):
     again = cli(*ARGS, "seed=1")
     assert again.returncode == 0, again.stderr[-3000:]
     assert "1 episodes" in again.stderr and len(list((tmp_path / "outputs" / "datasets").glob("demos-*"))) == 1
+
+
+def test_cae_from_reuses_a_finished_runs_caes(cli, tmp_path):
+    """``train.cae_from``: an ablation run starts from another run's trained CAEs (stage cae skipped, the
+    same CAE weights, their epochs and loss history carried over) and trains only what it ablates."""
+    import torch
+
+    first = cli(*ARGS)
+    assert first.returncode == 0, first.stderr[-3000:]
+    abl = cli(*ARGS, f"train.cae_from={first.run_dir}", "model.attention=false", "seed=1")
+    assert abl.returncode == 0, abl.stderr[-3000:]
+    s = abl.summary
+    assert "stage cae skipped" in abl.stderr and s["cae_from"].endswith("final.pt")
+    assert s["epochs"] == {"cae": 1, "mtrnn": 3} and set(s["final_loss"]["cae"]) == {"whole", "trimmed"}
+    a = torch.load(first.run_dir / "checkpoints" / "final.pt", weights_only=True)["model"]
+    b = torch.load(abl.run_dir / "checkpoints" / "final.pt", weights_only=True)["model"]
+    cae_keys = [k for k in a if k.startswith("caes.")]
+    assert cae_keys and all(torch.equal(a[k], b[k]) for k in cae_keys)
+    assert "mtrnn.cell.attention.linear.weight" in a and not any("attention" in k for k in b)  # the gate is gone
+    bad = cli(*ARGS, f"train.cae_from={first.run_dir}", "model.cae.latent_norm=none")
+    last = bad.stderr.strip().splitlines()[-1]
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert "train.cae_from" in last and "latent_norm: batch there, none here" in last

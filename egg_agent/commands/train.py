@@ -334,6 +334,33 @@ class Trainer:
             ds.add_features(v, feats)
 
 
+def load_trained_caes(trainer: Trainer, source: str) -> None:
+    """``train.cae_from``: put the CAEs of a finished run into ``trainer``'s model and mark its ``cae``
+    stage done (its CAE loss history and epoch count come along, so the run's summary tells them)."""
+    src = ckpt_io.load(source)
+    if "cae" not in src["done_stages"]:
+        raise ConfigError(f"train.cae_from: {src['path']} has not finished its cae stage "
+                          f"(done: {list(src['done_stages']) or 'none'})")
+    theirs = ckpt_io.config_of(src).get("model", {}).get("cae", {})
+    ours = _model_dict(trainer.model_cfg)["cae"]
+    theirs = {"latent_norm": "none", **theirs}  # checkpoints from before model.cae.latent_norm
+    diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+    if diff:
+        raise ConfigError(f"train.cae_from: {src['path']} was trained with other model.cae settings ("
+                          + ", ".join(f"{k}: {theirs.get(k)} there, {ours.get(k)} here" for k in diff) + ")")
+    state = {k[len("caes."):]: v for k, v in src["model"].items() if k.startswith("caes.")}
+    try:
+        trainer.model.caes.load_state_dict(state)
+    except RuntimeError as err:
+        raise ConfigError(f"train.cae_from: the CAEs of {src['path']} do not fit this model "
+                          f"({str(err).splitlines()[0]})") from None
+    trainer.done.append("cae")
+    trainer.epochs["cae"] = int(json.loads(src["epochs"]).get("cae", 0))
+    if "cae" in json.loads(src["history"]):
+        trainer.history["cae"] = json.loads(src["history"])["cae"]
+    note(f"CAEs from {src['path']} ({trainer.epochs['cae']} epochs): stage cae skipped")
+
+
 def _model_dict(model_cfg) -> dict:
     from dataclasses import asdict
 
@@ -380,6 +407,10 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         note(f"resuming from {resume['path']} (stage {resume['stage']}, epoch {resume['epoch']})")
 
     trainer = Trainer(cfg, run_dir, ds, model, model_cfg, norm, gen, resume)
+    if t.cae_from and resume:
+        note("note: train.cae_from is ignored when resuming (the checkpoint holds the CAEs)")
+    elif t.cae_from:
+        load_trained_caes(trainer, t.cae_from)
     stages = [s for s in ("cae", "features", "mtrnn") if s in t.stages]
     default_threads = torch.get_num_threads()
     for stage in stages:
@@ -397,6 +428,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         "epochs": {s: int(trainer.epochs.get(s, 0)) for s in ("cae", "mtrnn") if s in stages},
         "final_loss": {s: {k: v[-1] for k, v in h.items()} for s, h in trainer.history.items()},
         "checkpoint": str(final),
+        "cae_from": (str(ckpt_io.find(t.cae_from)) if t.cae_from and not resume else None),
         "modalities": model_cfg.modalities,
         "io_dim": io_layout(model_cfg)[-1][2],
         "episodes": len(ds),
