@@ -4,8 +4,8 @@
 # with the epochs cut so that collect + train fit in about 90 min on a 2-core CPU (paper: 1,500 CAE and
 # 20,000 MTRNN epochs, see `paper`). Measured here on the 32 demos (11,333 frames at 128 px): a CAE
 # epoch on 1/8 of the frames takes 34 s (so a full pass ~4.5 min), an MTRNN epoch 0.09 s. With each CAE
-# epoch on a random 1/4 of the frames: collect ~8 min + CAE 40 epochs ~45 min + MTRNN 10,000 epochs
-# ~15 min = ~70 min.
+# epoch on a random 1/4 of the frames the estimate was collect ~8 min + CAE ~45 min + MTRNN ~15 min; the
+# full run measured collect 15.7 min + train 87.4 min (CAE 67, features 4, MTRNN 16) = 103 min (README).
 name: paper_cpu
 model:
   attention: true
