@@ -334,9 +334,10 @@ class Trainer:
             ds.add_features(v, feats)
 
 
-def load_trained_caes(trainer: Trainer, source: str) -> None:
+def load_trained_caes(trainer: Trainer, source: str) -> str:
     """``train.cae_from``: put the CAEs of a finished run into ``trainer``'s model and mark its ``cae``
-    stage done (its CAE loss history and epoch count come along, so the run's summary tells them)."""
+    stage done (its CAE loss history and epoch count come along, so the run's summary tells them).
+    Returns the checkpoint file read."""
     src = ckpt_io.load(source)
     if "cae" not in src["done_stages"]:
         raise ConfigError(f"train.cae_from: {src['path']} has not finished its cae stage "
@@ -359,6 +360,7 @@ def load_trained_caes(trainer: Trainer, source: str) -> None:
     if "cae" in json.loads(src["history"]):
         trainer.history["cae"] = json.loads(src["history"])["cae"]
     note(f"CAEs from {src['path']} ({trainer.epochs['cae']} epochs): stage cae skipped")
+    return str(src["path"])
 
 
 def _model_dict(model_cfg) -> dict:
@@ -407,10 +409,11 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         note(f"resuming from {resume['path']} (stage {resume['stage']}, epoch {resume['epoch']})")
 
     trainer = Trainer(cfg, run_dir, ds, model, model_cfg, norm, gen, resume)
+    cae_from = None
     if t.cae_from and resume:
         note("note: train.cae_from is ignored when resuming (the checkpoint holds the CAEs)")
     elif t.cae_from:
-        load_trained_caes(trainer, t.cae_from)
+        cae_from = load_trained_caes(trainer, t.cae_from)
     stages = [s for s in ("cae", "features", "mtrnn") if s in t.stages]
     default_threads = torch.get_num_threads()
     for stage in stages:
@@ -428,7 +431,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         "epochs": {s: int(trainer.epochs.get(s, 0)) for s in ("cae", "mtrnn") if s in stages},
         "final_loss": {s: {k: v[-1] for k, v in h.items()} for s, h in trainer.history.items()},
         "checkpoint": str(final),
-        "cae_from": (str(ckpt_io.find(t.cae_from)) if t.cae_from and not resume else None),
+        "cae_from": cae_from,  # the checkpoint whose CAEs this run started from (train.cae_from)
         "modalities": model_cfg.modalities,
         "io_dim": io_layout(model_cfg)[-1][2],
         "episodes": len(ds),
