@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import random
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ from egg_agent.modules.cae import to_unit_float
 from egg_agent.modules.config import IMAGE_VIEWS, model_config_from_dict
 from egg_agent.modules.io import IO_KEY, io_layout, masked_modality_mse
 from egg_agent.modules.loss import mtrnn_loss, mtrnn_predict
-from egg_agent.modules.policy import EggModel, build_model, make_io_module
+from egg_agent.modules.policy import EggModel, build_model, checkpoint_model_config, make_io_module
 from egg_agent.normalize import Normalizer
 
 SENSOR_MODALITIES = ("torque", "tactile", "motor")
@@ -126,7 +127,7 @@ class Trainer:
         self.epochs: dict = json.loads(resume["epochs"]) if resume else {}
         self.resume = resume
         full = to_container(cfg)
-        full["model"] = _model_dict(model_cfg)  # the model as built (modalities the data provides)
+        full["model"] = asdict(model_cfg)  # the model as built (modalities the data provides)
         self.config_json = json.dumps(full)
 
     def _resume_point(self, stage: str):
@@ -342,9 +343,8 @@ def load_trained_caes(trainer: Trainer, source: str) -> str:
     if "cae" not in src["done_stages"]:
         raise ConfigError(f"train.cae_from: {src['path']} has not finished its cae stage "
                           f"(done: {list(src['done_stages']) or 'none'})")
-    theirs = ckpt_io.config_of(src).get("model", {}).get("cae", {})
-    ours = _model_dict(trainer.model_cfg)["cae"]
-    theirs = {"latent_norm": "none", **theirs}  # checkpoints from before model.cae.latent_norm
+    theirs = asdict(checkpoint_model_config(src).cae)
+    ours = asdict(trainer.model_cfg.cae)
     diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
     if diff:
         raise ConfigError(f"train.cae_from: {src['path']} was trained with other model.cae settings ("
@@ -357,16 +357,11 @@ def load_trained_caes(trainer: Trainer, source: str) -> str:
                           f"({str(err).splitlines()[0]})") from None
     trainer.done.append("cae")
     trainer.epochs["cae"] = int(json.loads(src["epochs"]).get("cae", 0))
-    if "cae" in json.loads(src["history"]):
-        trainer.history["cae"] = json.loads(src["history"])["cae"]
+    history = json.loads(src["history"])
+    if "cae" in history:
+        trainer.history["cae"] = history["cae"]
     note(f"CAEs from {src['path']} ({trainer.epochs['cae']} epochs): stage cae skipped")
     return str(src["path"])
-
-
-def _model_dict(model_cfg) -> dict:
-    from dataclasses import asdict
-
-    return asdict(model_cfg)
 
 
 def write_reconstruction_grid(cae, frames: torch.Tensor, n: int, path: Path) -> None:

@@ -171,6 +171,18 @@ def make_policy(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None
     return TensorDictSequential(io, model.mtrnn, act)
 
 
+def checkpoint_model_config(ckpt: Mapping):
+    """The model config a checkpoint was trained with (``config["model"]``, or ``config`` itself if it has
+    no "model" key); a checkpoint from before ``model.cae.latent_norm`` had no latent batch norm."""
+    conf = ckpt["config"]
+    if isinstance(conf, str):
+        conf = json.loads(conf)
+    conf = dict(conf["model"] if "model" in conf else conf)
+    if isinstance(conf.get("cae"), Mapping) and "latent_norm" not in conf["cae"]:
+        conf["cae"] = {**conf["cae"], "latent_norm": "none"}
+    return model_config_from_dict(conf)
+
+
 def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_location="cpu",
                            inference: bool = True, inference_weights: str | None = None):
     """``(policy, model, model_cfg, normalizer)`` from a checkpoint file or an already loaded dict.
@@ -190,13 +202,7 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
     ckpt = path_or_ckpt
     if not isinstance(ckpt, Mapping):
         ckpt = torch.load(ckpt, map_location=map_location, weights_only=True, mmap=True)
-    conf = ckpt["config"]
-    if isinstance(conf, str):
-        conf = json.loads(conf)
-    conf = dict(conf["model"] if "model" in conf else conf)
-    if isinstance(conf.get("cae"), Mapping) and "latent_norm" not in conf["cae"]:
-        conf["cae"] = {**conf["cae"], "latent_norm": "none"}  # a checkpoint from before the option: no latent BN
-    model_cfg = model_config_from_dict(conf)
+    model_cfg = checkpoint_model_config(ckpt)
     normalizer = Normalizer.from_state_dict(ckpt["normalizer"])
     with torch.device("meta"):
         model = build_model(model_cfg)
