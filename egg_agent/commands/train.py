@@ -345,10 +345,10 @@ def load_trained_caes(trainer: Trainer, source: str) -> str:
                           f"(done: {list(src['done_stages']) or 'none'})")
     theirs = asdict(checkpoint_model_config(src).cae)
     ours = asdict(trainer.model_cfg.cae)
-    diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+    diff = sorted(k for k in ours if ours[k] != theirs[k])  # the same dataclass: the same keys
     if diff:
         raise ConfigError(f"train.cae_from: {src['path']} was trained with other model.cae settings ("
-                          + ", ".join(f"{k}: {theirs.get(k)} there, {ours.get(k)} here" for k in diff) + ")")
+                          + ", ".join(f"{k}: {theirs[k]} there, {ours[k]} here" for k in diff) + ")")
     state = {k[len("caes."):]: v for k, v in src["model"].items() if k.startswith("caes.")}
     try:
         trainer.model.caes.load_state_dict(state)
