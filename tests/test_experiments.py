@@ -60,3 +60,19 @@ def test_attention_ablation_differs_only_in_the_gate(base, ablation):
     assert a["model"].pop("attention") is True and b["model"].pop("attention") is False
     assert (a.pop("name"), b.pop("name")) == (base, ablation)
     assert a == b  # same demos, sizes, feedback rates, epochs and evaluation
+
+
+@pytest.mark.parametrize("base,ablation,feedback", [
+    ("paper", "feedback_low", (0.4, 0.2)), ("paper", "feedback_high", (0.95, 0.9)),
+    ("paper_cpu", "feedback_low_cpu", (0.4, 0.2)), ("paper_cpu", "feedback_high_cpu", (0.95, 0.9)),
+])
+def test_feedback_ablation_differs_only_in_the_rates(base, ablation, feedback):
+    from omegaconf import OmegaConf
+
+    a = OmegaConf.to_container(_compose(f"+experiment={base}"))
+    b = OmegaConf.to_container(_compose(f"+experiment={ablation}"))
+    motor, others = feedback
+    assert a["model"].pop("feedback") == {"motor": 0.8, "torque": 0.6, "tactile": 0.6, "image": 0.6}
+    assert b["model"].pop("feedback") == {"motor": motor, "torque": others, "tactile": others, "image": others}
+    assert (a.pop("name"), b.pop("name")) == (base, ablation)
+    assert a == b  # same demos, sizes, attention, epochs and evaluation
