@@ -11,7 +11,9 @@ Design (why 2 workers give exactly the episodes 1 worker gives):
   function of its spec alone, whatever worker and whatever position in a schedule it runs at.
 * The action source runs inside the env process (it needs the privileged physics) and writes
   ``("expert", "action")`` / ``("expert", "phase")``; the collector's policy is
-  :func:`envs.expert.expert_policy` (copies it to ``"action"``).
+  :func:`envs.expert.expert_policy` (copies it to ``"action"``). With ``collect.expert.command_noise`` > 0
+  the arm executes that command plus correlated noise seeded from the spec (DART): ``"action"`` stays the
+  expert's intended command, the observations follow the perturbed motion.
 * The env tags every step with ``("collect", "index")`` (the spec's plan index) and the final step with
   ``("collect", "outcome")``; the main process assembles complete episodes by index from the collector's
   fixed-size batches and writes each one as soon as its last step arrives. A worker whose schedule is
@@ -46,6 +48,8 @@ REASONS = ("block", "burn", "raw", "push-out", "torque-limit", "timeout", "insta
 OUTCOME_FIELDS = ("success", "reason_bits", "max_block_cm", "raw", "burnt", "pushed_out", "steps", "mean_doneness")
 MODES = ("expert", "replay", "random")
 IDLE = -1
+#: second word of the command-noise RNG seed ([episode seed, NOISE_STREAM]): its own stream per episode
+NOISE_STREAM = 0xDA27
 
 
 @dataclass
@@ -252,6 +256,16 @@ class ScheduledEggEnv(EnvBase):
                 return False
         return True
 
+    def _executed(self, action: torch.Tensor) -> torch.Tensor:
+        """The joint command the arm executes: the recorded one plus the expert's AR(1) command noise
+        (``ExpertConfig.command_noise``, DART; the dataset keeps the intended command as "action")."""
+        std, corr = float(self.expert_cfg.command_noise), float(self.expert_cfg.command_noise_corr)
+        if std <= 0.0:
+            return action.clone()
+        eps = self._noise_rng.standard_normal(self._noise.shape)
+        self._noise = corr * self._noise + math.sqrt(1.0 - corr * corr) * std * eps
+        return action + torch.as_tensor(self._noise, dtype=action.dtype)
+
     # -- EnvBase API --
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         if self.env is not None:
@@ -268,6 +282,8 @@ class ScheduledEggEnv(EnvBase):
         obs = self.env.reset()
         self.actor = make_actor(spec, self.expert_cfg)
         self.actor.reset(self.env.physics, spec.seed)
+        self._noise_rng = np.random.default_rng([int(spec.seed), NOISE_STREAM])
+        self._noise = np.zeros(7)
         q, phase = self.actor.act(self.env.physics)
         self._last_q = q
         self._last_obs = obs
@@ -283,7 +299,7 @@ class ScheduledEggEnv(EnvBase):
         env = self.env
         reason = None
         try:
-            td = TensorDict({"action": tensordict.get("action").clone()}, batch_size=[])
+            td = TensorDict({"action": self._executed(tensordict.get("action"))}, batch_size=[])
             nxt = env.step(td).get("next")
             if not self._finite(nxt.select("observation")):
                 reason = "nonfinite"

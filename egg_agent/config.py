@@ -248,6 +248,12 @@ def _validate_expert(overrides) -> None:
             _check(number(value), where, "a number", value)
         if key in choices:
             _check(value in choices[key][0], where, choices[key][1], value)
+    if "command_noise" in overrides:
+        _check(overrides["command_noise"] >= 0, "collect.expert.command_noise", "a number >= 0 (rad)",
+               overrides["command_noise"])
+    if "command_noise_corr" in overrides:
+        _check(0 <= overrides["command_noise_corr"] < 1, "collect.expert.command_noise_corr", "a number in [0, 1)",
+               overrides["command_noise_corr"])
 
 
 def validate(cfg: DictConfig) -> None:

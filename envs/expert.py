@@ -224,6 +224,16 @@ class ExpertConfig:
     random_duration: tuple = (180, 360)
     """Random-motion baseline (``egg_agent.baselines``): range of steps before it goes home."""
 
+    # --- demonstrations with recoveries (collection only) ---------------------------------------
+    command_noise: float = 0.0
+    """Std (rad) of a perturbation added to every joint command as the arm executes it during demo
+    collection (``egg_agent.collect``; 0: off). The demo records the expert's intended command; the arm
+    and every sensor follow the perturbed one, so the demos show the expert correcting small errors --
+    DART (Laskey et al., 2017), the standard remedy for a cloned policy's compounding drift."""
+    command_noise_corr: float = 0.9
+    """Step-to-step correlation of that perturbation (AR(1) per joint; 0: white). Correlated noise makes
+    the arm drift off the expert's path over several steps, the errors a cloned policy makes."""
+
     # --- inverse kinematics ---------------------------------------------------------------------
     orient_blade: bool = False
     """Control the blade's rotation about the vertical too (face across the motion; edge-first cuts).

@@ -190,3 +190,36 @@ def test_baselines_replay_and_random(datasets, tmp_path):
     assert ds.episodes[k["random:corn@180#0"]]["mode"] == "random"
     for e in ds.episodes:
         assert "error" not in e["outcome"]["reasons"], e
+
+
+def _run_expert(expert_cfg, steps=8):
+    """(recorded actions, executed commands, joint angles) of the first steps of plain@190#0."""
+    env = ScheduledEggEnv(make_plan(["plain"], [190], 1), dict(TINY, time_limit_steps=40), expert_cfg)
+    td = env.reset()
+    rec, ctrl, q = [], [], []
+    for _ in range(steps):
+        td = expert_policy(td)
+        rec.append(td.get("action").numpy().astype(np.float64))
+        td = env.step(td)
+        ctrl.append(env.env.physics.data.ctrl.copy())
+        q.append(td.get(("next", "observation", "joint_angle")).numpy())
+        td = td.get("next")
+    env.close()
+    return np.array(rec), np.array(ctrl), np.array(q)
+
+
+def test_command_noise_perturbs_the_executed_command_not_the_recorded_one():
+    from envs.expert import ExpertConfig
+
+    rec0, ctrl0, q0 = _run_expert(ExpertConfig())
+    np.testing.assert_allclose(ctrl0, rec0, atol=1e-6)  # off: the arm executes what the demo records
+    noisy = ExpertConfig(command_noise=0.03, command_noise_corr=0.9)
+    rec1, ctrl1, q1 = _run_expert(noisy)
+    dev = ctrl1 - rec1
+    assert 0.005 < np.abs(dev).mean() < 0.06  # the executed command is the recorded one plus ~0.03 rad noise
+    assert np.corrcoef(dev[1:].ravel(), dev[:-1].ravel())[0, 1] > 0.5  # correlated from step to step
+    np.testing.assert_allclose(rec1[0], rec0[0], atol=1e-6)  # the first command is the clean expert's
+    assert np.abs(q1 - q0).max() > 1e-3  # the arm (and so every observation) follows the perturbed command
+    rec2, ctrl2, q2 = _run_expert(noisy)  # seeded from the episode: the same demo again
+    np.testing.assert_array_equal(ctrl2, ctrl1)
+    np.testing.assert_array_equal(q2, q1)

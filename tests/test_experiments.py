@@ -76,3 +76,12 @@ def test_feedback_ablation_differs_only_in_the_rates(base, ablation, feedback):
     assert b["model"].pop("feedback") == {"motor": motor, "torque": others, "tactile": others, "image": others}
     assert (a.pop("name"), b.pop("name")) == (base, ablation)
     assert a == b  # same demos, sizes, attention, epochs and evaluation
+
+
+@pytest.mark.parametrize("override,needle", [
+    ("+collect.expert.command_noise=-0.1", "collect.expert.command_noise"),
+    ("+collect.expert.command_noise_corr=1.0", "collect.expert.command_noise_corr"),
+])
+def test_bad_command_noise_is_a_config_error(override, needle):
+    with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
+        validate(_compose(override))
