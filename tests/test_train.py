@@ -82,3 +82,12 @@ def test_resume_after_kill_matches_uninterrupted(tmp_path, real_logs):
     assert res_summary["epochs"]["mtrnn"] == 300
     for k in a:
         assert b[k] == pytest.approx(a[k], abs=1e-7), k
+
+
+def test_cae_batches_never_end_on_a_single_frame():
+    from egg_agent.commands.train import cae_batches
+
+    assert cae_batches(64, 32) == [(0, 32), (32, 64)]
+    assert cae_batches(65, 32) == [(0, 32), (32, 65)]  # a lone last frame joins the batch before
+    assert cae_batches(66, 32) == [(0, 32), (32, 64), (64, 66)]
+    assert cae_batches(1, 32) == [(0, 1)] and cae_batches(20, 32) == [(0, 20)]

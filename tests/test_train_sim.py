@@ -25,9 +25,15 @@ def test_train_on_auto_collected_demos(cli, tmp_path):
         assert img is not None and img.shape[0] == 2 * 32 and img.std() > 1.0  # inputs above reconstructions
     demos = list((tmp_path / "outputs" / "datasets").glob("demos-*"))
     assert len(demos) == 1 and (demos[0] / "meta.json").is_file()
-    again = cli(*ARGS, "seed=1")
+    # reuses the demo set; CAE batches of N-1 frames leave a last batch of one frame, which the latent
+    # batch norm cannot train on: it is merged into the batch before
+    frames = s["steps"]
+    again = cli(*ARGS, "seed=1", f"train.cae_batch_size={frames - 1}")
     assert again.returncode == 0, again.stderr[-3000:]
     assert "1 episodes" in again.stderr and len(list((tmp_path / "outputs" / "datasets").glob("demos-*"))) == 1
+    one = cli(*ARGS, f"train.cae_frame_stride={frames}")  # one frame per CAE epoch: a config error, no traceback
+    assert one.returncode == 2 and "Traceback" not in one.stderr
+    assert "train.cae_frame_stride" in one.stderr.strip().splitlines()[-1]
 
 
 def test_cae_from_reuses_a_finished_runs_caes(cli, tmp_path):

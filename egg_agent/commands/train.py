@@ -116,6 +116,15 @@ def demo_dataset(cfg: DictConfig) -> Path:
 # the training state, checkpointed
 
 
+
+def cae_batches(n: int, batch_size: int) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]`` covering ``range(n)`` in batches of ``batch_size``; a last batch of a single
+    frame is merged into the one before (the CAE's latent batch norm cannot train on one sample)."""
+    bounds = [(i, min(i + batch_size, n)) for i in range(0, n, batch_size)]
+    if len(bounds) > 1 and bounds[-1][1] - bounds[-1][0] == 1:
+        bounds[-2:] = [(bounds[-2][0], n)]
+    return bounds
+
 class Trainer:
     def __init__(self, cfg: DictConfig, run_dir: Path, ds: EggDataset, model: EggModel, model_cfg,
                  norm: Normalizer, generator: torch.Generator, resume: dict | None):
@@ -171,6 +180,10 @@ class Trainer:
             note("note: stage cae skipped: the data has no images (the model uses precomputed features)")
             return
         frames = {v: self.frames(v) for v in views}
+        n_epoch = min(-(-X.shape[0] // t.cae_frame_stride) for X in frames.values())
+        if n_epoch < 2 and self.model_cfg.cae.latent_norm == "batch":
+            raise ConfigError(f"train.cae_frame_stride: {t.cae_frame_stride} leaves {n_epoch} frame per CAE epoch; "
+                              "the latent batch norm (model.cae.latent_norm=batch) needs at least 2")
         opts = {v: torch.optim.Adam(self.model.caes[v].parameters(), lr=t.cae_lr) for v in views}
         start, optim_state = self._resume_point("cae")
         if optim_state:
@@ -184,8 +197,8 @@ class Trainer:
                 perm = torch.randperm(X.shape[0], generator=self.gen)
                 perm = perm[:-(-X.shape[0] // t.cae_frame_stride)]  # this epoch's 1/k of the frames
                 total = 0.0
-                for i in range(0, perm.shape[0], t.cae_batch_size):
-                    x = to_unit_float(X[perm[i:i + t.cae_batch_size]])
+                for i, j in cae_batches(perm.shape[0], t.cae_batch_size):
+                    x = to_unit_float(X[perm[i:j]])
                     recon, _ = cae(x)
                     loss = torch.nn.functional.mse_loss(recon, x)  # Eq. 1 (mean instead of sum)
                     opts[v].zero_grad(set_to_none=True)
