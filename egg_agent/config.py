@@ -56,6 +56,9 @@ class TrainConfig:
     #: write a checkpoint every N epochs of a stage (and always at the end of a stage)
     checkpoint_every: int = 500
     log_every: int = 10
+    #: the same two for the CAE stage, whose epochs take minutes, not milliseconds (null: as above)
+    cae_checkpoint_every: Optional[int] = None
+    cae_log_every: Optional[int] = None
     logger: str = "csv"
     #: a previous run dir (or a checkpoint file) to continue from
     resume: Optional[str] = None
@@ -266,6 +269,8 @@ def validate(cfg: DictConfig) -> None:
     for key in ("cae_epochs", "mtrnn_epochs", "checkpoint_every", "log_every", "threads", "cae_batch_size",
                 "cae_frame_stride"):
         _check(t[key] >= (0 if key.endswith("epochs") else 1), f"train.{key}", "a positive integer", t[key])
+    for key in ("cae_checkpoint_every", "cae_log_every"):
+        _check(t[key] is None or t[key] >= 1, f"train.{key}", "a positive integer or null", t[key])
     _check(t.cae_threads >= 0, "train.cae_threads", "an integer >= 0 (0: all cores)", t.cae_threads)
     _check(t.input_noise >= 0, "train.input_noise", "a number >= 0 (0: off)", t.input_noise)
     _check(t.motor_target in MOTOR_TARGETS, "train.motor_target", f"one of {list(MOTOR_TARGETS)}", t.motor_target)

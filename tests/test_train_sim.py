@@ -3,6 +3,8 @@ MTRNN run on it; the CAE grid PNGs are written and the same command reuses the d
 
 from __future__ import annotations
 
+import json
+
 import cv2
 import pytest
 
@@ -57,3 +59,44 @@ def test_cae_from_reuses_a_finished_runs_caes(cli, tmp_path):
     last = bad.stderr.strip().splitlines()[-1]
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     assert "train.cae_from" in last and "latent_norm: batch there, none here" in last
+
+
+def test_cae_stage_checkpoints_and_resumes(tmp_path):
+    """``train.cae_checkpoint_every`` / ``cae_log_every``: the CAE stage writes ``last.pt`` on its own
+    schedule, and a run killed inside the CAE stage resumes from there to the full epoch count."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import torch
+
+    from tests.conftest import ROOT, SHARED, run_cli
+
+    args = [*[a for a in ARGS if not a.startswith("train.cae_epochs")], "train.cae_epochs=40",
+            "train.cae_checkpoint_every=4", "train.cae_log_every=1", "train.checkpoint_every=1000"]
+    env = dict(os.environ, EGG_AGENT_SHARED=str(SHARED), PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "egg_agent", *args], cwd=tmp_path, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run_dir, epoch, deadline = None, 0, time.time() + 300
+    while time.time() < deadline and proc.poll() is None and not epoch:
+        for p in tmp_path.glob("outputs/train/*/checkpoints/last.pt"):
+            try:
+                ck = torch.load(p, weights_only=True)
+            except Exception:  # noqa: BLE001 - being replaced right now
+                continue
+            if ck["stage"] == "cae" and ck["epoch"] > 0:
+                run_dir, epoch = p.parents[1], ck["epoch"]
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the run finished before it could be killed"
+    assert run_dir is not None and epoch % 4 == 0 and 0 < epoch < 40
+    resumed = run_cli(*args, f"train.resume={run_dir}", cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "resuming from" in resumed.stderr
+    s = resumed.summary
+    assert s["epochs"]["cae"] == 40
+    hist = json.loads(torch.load(resumed.run_dir / "checkpoints" / "final.pt", weights_only=True)["history"])
+    assert len(hist["cae"]["whole"]) == 40  # one entry per CAE epoch, before and after the kill

@@ -25,6 +25,8 @@ train:
   mtrnn_epochs: 10000
   checkpoint_every: 1000
   log_every: 50
+  cae_checkpoint_every: 5
+  cae_log_every: 1
 eval:
   ingredients: [plain, seaweed, corn, sausage, soy_sauce, red_food_colouring, bamboo_shoots, cheese, minced_meat, spinach]
   heats: [180, 190]

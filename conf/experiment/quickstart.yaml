@@ -33,6 +33,7 @@ train:
   input_noise: 0.05
   checkpoint_every: 500
   log_every: 50
+  cae_log_every: 1
 eval:
   ingredients: [plain, corn]
   heats: [180, 190]

@@ -9,8 +9,8 @@ Reads top to bottom like one of TorchRL's sota-implementations:
 5. ``mtrnn``: BPTT over whole episodes (padding masked) or slices, Eq. 11, Adam;
 6. with ``data.eval_dirs``: the next-step prediction error (feedback rates as configured) on held-out logs.
 
-Checkpoints (``<run dir>/checkpoints/last.pt`` every ``train.checkpoint_every`` epochs, ``final.pt`` at
-the end) hold the model, the optimiser, RNG states, the normaliser and the resolved config;
+Checkpoints (``<run dir>/checkpoints/last.pt`` every ``train.checkpoint_every`` epochs -- of the CAE stage
+every ``train.cae_checkpoint_every`` if set --, ``final.pt`` at the end) hold the model, the optimiser, RNG states, the normaliser and the resolved config;
 ``train.resume=<run dir>`` continues from the last one and reaches the same losses as a run that was
 never stopped.
 """
@@ -189,6 +189,8 @@ class Trainer:
         if optim_state:
             for v in views:
                 opts[v].load_state_dict(optim_state[v])
+        log_every = t.log_every if t.cae_log_every is None else t.cae_log_every
+        checkpoint_every = t.checkpoint_every if t.cae_checkpoint_every is None else t.cae_checkpoint_every
         bar = progress(t.cae_epochs - start, "cae", t.progress)
         for epoch in range(start, t.cae_epochs):
             metrics = {}
@@ -207,11 +209,11 @@ class Trainer:
                     total += float(loss.detach()) * x.shape[0]
                 metrics[v] = total / perm.shape[0]
             self.epochs["cae"] = epoch + 1
-            if (epoch + 1) % t.log_every == 0 or epoch + 1 == t.cae_epochs:
+            if (epoch + 1) % log_every == 0 or epoch + 1 == t.cae_epochs:
                 self.log("cae", epoch + 1, metrics)
             bar.update(1)
             bar.set_postfix({k: f"{x:.4f}" for k, x in metrics.items()})
-            if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < t.cae_epochs:
+            if (epoch + 1) % checkpoint_every == 0 and epoch + 1 < t.cae_epochs:
                 self.save("cae", epoch + 1, {v: o.state_dict() for v, o in opts.items()})
         bar.close()
         for v in views:
