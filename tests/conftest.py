@@ -71,3 +71,18 @@ def real_logs() -> Path:
     if not (REAL_LOGS / "train_normal_4_1").is_dir():
         pytest.skip(f"real logs not found at {REAL_LOGS}")
     return REAL_LOGS
+
+
+def last_checkpoint_epoch(run_root: Path, stage: str) -> tuple[Path | None, int]:
+    """(run dir, epoch) of a ``last.pt`` under ``run_root/outputs/train/*`` written inside ``stage`` (epoch > 0),
+    else (None, 0): what the kill/resume tests poll for."""
+    import torch
+
+    for p in run_root.glob("outputs/train/*/checkpoints/last.pt"):
+        try:
+            ck = torch.load(p, weights_only=True)
+        except Exception:  # noqa: BLE001 - being replaced right now
+            continue
+        if ck["stage"] == stage and ck["epoch"] > 0:
+            return p.parents[1], int(ck["epoch"])
+    return None, 0

@@ -10,9 +10,8 @@ import sys
 import time
 
 import pytest
-import torch
 
-from tests.conftest import ROOT, SHARED
+from tests.conftest import ROOT, SHARED, last_checkpoint_epoch
 
 pytestmark = pytest.mark.slow
 
@@ -37,17 +36,6 @@ def test_sensor_only_model_reports_null_image(cli, real_logs):
     assert s["io_dim"] == 18 and s["eval_mse"]["image"] is None and s["eval_mse"]["motor"] > 0
 
 
-def _last_checkpoint_epoch(run_root):
-    for p in run_root.glob("outputs/train/*/checkpoints/last.pt"):
-        try:
-            ck = torch.load(p, weights_only=True)
-        except Exception:  # noqa: BLE001 - being replaced right now
-            continue
-        if ck["stage"] == "mtrnn" and ck["epoch"] > 0:
-            return p.parents[1], ck["epoch"]
-    return None, 0
-
-
 def test_resume_after_kill_matches_uninterrupted(tmp_path, real_logs):
     args = ["train", "+experiment=smoke", "train.mtrnn_epochs=300", "train.checkpoint_every=20", "train.log_every=300"]
     env = dict(os.environ, EGG_AGENT_SHARED=str(SHARED), PYTHONPATH=str(ROOT))
@@ -63,7 +51,7 @@ def test_resume_after_kill_matches_uninterrupted(tmp_path, real_logs):
     run_dir, epoch = None, 0
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:
-        run_dir, epoch = _last_checkpoint_epoch(killed_dir)
+        run_dir, epoch = last_checkpoint_epoch(killed_dir, "mtrnn")
         if epoch > 0:
             break
         time.sleep(0.02)

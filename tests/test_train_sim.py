@@ -72,7 +72,7 @@ def test_cae_stage_checkpoints_and_resumes(tmp_path):
 
     import torch
 
-    from tests.conftest import ROOT, SHARED, run_cli
+    from tests.conftest import ROOT, SHARED, last_checkpoint_epoch, run_cli
 
     args = [*[a for a in ARGS if not a.startswith("train.cae_epochs")], "train.cae_epochs=40",
             "train.cae_checkpoint_every=4", "train.cae_log_every=1", "train.checkpoint_every=1000"]
@@ -81,13 +81,7 @@ def test_cae_stage_checkpoints_and_resumes(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     run_dir, epoch, deadline = None, 0, time.time() + 300
     while time.time() < deadline and proc.poll() is None and not epoch:
-        for p in tmp_path.glob("outputs/train/*/checkpoints/last.pt"):
-            try:
-                ck = torch.load(p, weights_only=True)
-            except Exception:  # noqa: BLE001 - being replaced right now
-                continue
-            if ck["stage"] == "cae" and ck["epoch"] > 0:
-                run_dir, epoch = p.parents[1], ck["epoch"]
+        run_dir, epoch = last_checkpoint_epoch(tmp_path, "cae")
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()

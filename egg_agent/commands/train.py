@@ -9,8 +9,9 @@ Reads top to bottom like one of TorchRL's sota-implementations:
 5. ``mtrnn``: BPTT over whole episodes (padding masked) or slices, Eq. 11, Adam;
 6. with ``data.eval_dirs``: the next-step prediction error (feedback rates as configured) on held-out logs.
 
-Checkpoints (``<run dir>/checkpoints/last.pt`` every ``train.checkpoint_every`` epochs -- of the CAE stage
-every ``train.cae_checkpoint_every`` if set --, ``final.pt`` at the end) hold the model, the optimiser, RNG states, the normaliser and the resolved config;
+Checkpoints (``<run dir>/checkpoints/last.pt`` every ``train.checkpoint_every`` epochs -- in the CAE
+stage every ``train.cae_checkpoint_every`` if set --, ``final.pt`` at the end) hold the model, the
+optimiser, RNG states, the normaliser and the resolved config;
 ``train.resume=<run dir>`` continues from the last one and reaches the same losses as a run that was
 never stopped.
 """
@@ -116,7 +117,6 @@ def demo_dataset(cfg: DictConfig) -> Path:
 # the training state, checkpointed
 
 
-
 def cae_batches(n: int, batch_size: int) -> list[tuple[int, int]]:
     """``[(start, stop), ...]`` covering ``range(n)`` in batches of ``batch_size``; a last batch of a single
     frame is merged into the one before (the CAE's latent batch norm cannot train on one sample)."""
@@ -124,6 +124,7 @@ def cae_batches(n: int, batch_size: int) -> list[tuple[int, int]]:
     if len(bounds) > 1 and bounds[-1][1] - bounds[-1][0] == 1:
         bounds[-2:] = [(bounds[-2][0], n)]
     return bounds
+
 
 class Trainer:
     def __init__(self, cfg: DictConfig, run_dir: Path, ds: EggDataset, model: EggModel, model_cfg,
@@ -180,7 +181,8 @@ class Trainer:
             note("note: stage cae skipped: the data has no images (the model uses precomputed features)")
             return
         frames = {v: self.frames(v) for v in views}
-        n_epoch = min(-(-X.shape[0] // t.cae_frame_stride) for X in frames.values())
+        per_epoch = {v: -(-X.shape[0] // t.cae_frame_stride) for v, X in frames.items()}  # 1/k of the frames
+        n_epoch = min(per_epoch.values())
         if n_epoch < 2 and self.model_cfg.cae.latent_norm == "batch":
             raise ConfigError(f"train.cae_frame_stride: {t.cae_frame_stride} leaves {n_epoch} frame per CAE epoch; "
                               "the latent batch norm (model.cae.latent_norm=batch) needs at least 2")
@@ -197,7 +199,7 @@ class Trainer:
             for v in views:
                 cae, X = self.model.caes[v].train(), frames[v]
                 perm = torch.randperm(X.shape[0], generator=self.gen)
-                perm = perm[:-(-X.shape[0] // t.cae_frame_stride)]  # this epoch's 1/k of the frames
+                perm = perm[:per_epoch[v]]  # this epoch's 1/k of the frames
                 total = 0.0
                 for i, j in cae_batches(perm.shape[0], t.cae_batch_size):
                     x = to_unit_float(X[perm[i:j]])
