@@ -283,7 +283,7 @@ class ScheduledEggEnv(EnvBase):
         self.actor = make_actor(spec, self.expert_cfg)
         self.actor.reset(self.env.physics, spec.seed)
         self._noise_rng = np.random.default_rng([int(spec.seed), NOISE_STREAM])
-        self._noise = np.zeros(7)
+        self._noise = np.zeros(self.action_spec.shape[-1])
         q, phase = self.actor.act(self.env.physics)
         self._last_q = q
         self._last_obs = obs

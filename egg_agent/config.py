@@ -234,6 +234,8 @@ def _validate_expert(overrides) -> None:
     defaults = ExpertConfig()
     choices = {"rim_direction": ((-1, 0, 1), "-1, 0 (drawn) or 1"),
                "stroke_pattern": (STROKE_PATTERNS, f"one of {list(STROKE_PATTERNS)}")}
+    ranges = {"command_noise": (lambda v: v >= 0, "a number >= 0 (rad)"),
+              "command_noise_corr": (lambda v: 0 <= v < 1, "a number in [0, 1)")}
     names = sorted(f.name for f in dataclasses.fields(ExpertConfig))
     number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
     overrides = OmegaConf.to_container(overrides, resolve=True) if OmegaConf.is_config(overrides) else dict(overrides or {})
@@ -251,12 +253,8 @@ def _validate_expert(overrides) -> None:
             _check(number(value), where, "a number", value)
         if key in choices:
             _check(value in choices[key][0], where, choices[key][1], value)
-    if "command_noise" in overrides:
-        _check(overrides["command_noise"] >= 0, "collect.expert.command_noise", "a number >= 0 (rad)",
-               overrides["command_noise"])
-    if "command_noise_corr" in overrides:
-        _check(0 <= overrides["command_noise_corr"] < 1, "collect.expert.command_noise_corr", "a number in [0, 1)",
-               overrides["command_noise_corr"])
+        if key in ranges:
+            _check(ranges[key][0](value), where, ranges[key][1], value)
 
 
 def validate(cfg: DictConfig) -> None:
