@@ -157,9 +157,12 @@ def test_killed_collection_resumes(tmp_path):
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait(timeout=30)
-    n_before = json.loads((out / "meta.json").read_text())["num_episodes"]
-    assert 1 <= n_before <= 3
-    assert len(EggDataset(out)) == n_before  # what was written is readable
+    n_listed = json.loads((out / "meta.json").read_text())["num_episodes"]
+    # a kill between an episode folder's rename and the meta.json update leaves one complete episode on disk
+    # that meta.json does not list yet; the writer recovers it from its folder when the collection resumes
+    n_before = sum(1 for p in (out / "episodes").iterdir() if p.name.isdigit() and (p / "episode.json").is_file())
+    assert 1 <= n_listed <= n_before <= min(n_listed + 1, 3)
+    assert len(EggDataset(out)) == n_listed  # what was written is readable
     r = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     run_dir = r.stdout.strip().splitlines()[-1].split("run dir: ")[1]
