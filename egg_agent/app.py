@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import importlib
+import platform
 import sys
+from importlib import metadata
 from pathlib import Path
 
 import hydra
@@ -17,6 +19,22 @@ from egg_agent.errors import EggError
 
 register()
 
+#: distributions whose versions every summary.json records: the sim's outcomes (and so every success
+#: figure) depend on the MuJoCo version; the learning figures on torch's
+VERSIONED = ("egg_agent", "mujoco", "dm-control", "torch", "torchrl", "tensordict", "numpy", "opencv-python-headless",
+             "hydra-core")
+
+
+def package_versions() -> dict[str, str | None]:
+    """``{"python": ..., <distribution>: version or None if not installed}`` for :data:`VERSIONED`."""
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for name in VERSIONED:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
 
 @hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="config")
 def hydra_entry(cfg: DictConfig) -> None:
@@ -29,5 +47,6 @@ def hydra_entry(cfg: DictConfig) -> None:
         print(f"error: {err}", file=sys.stderr)
         sys.stderr.flush()
         raise SystemExit(2) from None
+    summary.setdefault("versions", package_versions())
     write_json(run_dir / "summary.json", summary)
     print(f"run dir: {run_dir}", flush=True)

@@ -1,4 +1,4 @@
-"""Training on the real robot logs: eval_mse on the held-out log, checkpoints, resume after a kill."""
+"""Training on the real robot logs: eval_mse and the trivial predictors' next-step error on the held-out log, checkpoints, resume after a kill."""
 
 from __future__ import annotations
 
@@ -9,8 +9,13 @@ import subprocess
 import sys
 import time
 
+import mujoco
 import pytest
+import torch
 
+from egg_agent import checkpoint as ckpt_io
+from egg_agent.data.real_log import read_real_log
+from egg_agent.normalize import Normalizer
 from tests.conftest import ROOT, SHARED, last_checkpoint_epoch
 
 pytestmark = pytest.mark.slow
@@ -23,9 +28,27 @@ def test_real_logs_eval_mse(cli, real_logs):
     em = s["eval_mse"]
     assert set(em) == {"total", "motor", "torque", "tactile", "image"}
     assert all(isinstance(em[k], float) and em[k] >= 0 for k in em)
+    # the versions the run used (the sim's outcomes depend on MuJoCo's)
+    assert s["versions"]["mujoco"] == mujoco.__version__ and s["versions"]["torch"] == torch.__version__
     # the losses are logged per modality by torchrl's CSV logger
     logs = list((r.run_dir / "logs").rglob("mtrnn/motor.csv"))
     assert logs and len(logs[0].read_text().splitlines()) == 3
+
+    # the model's next-step error beside the "hold" and "linear" predictors, on the training and held-out logs
+    ns = s["next_step_mse"]
+    assert set(ns) == {"train", "eval"} and ns["eval"]["model"] == em
+    assert all(set(ns[w]) == {"model", "hold", "linear"} for w in ns)
+    # recomputed here from the held-out log itself: targets T[t+1] are the next angles (the log's "action")
+    # and torques, normalised with the run's min-max statistics
+    norm = Normalizer.from_state_dict(ckpt_io.load(r.run_dir / "checkpoints" / "final.pt")["normalizer"])
+    td, _, _ = read_real_log(real_logs / "test_normal_4_1")
+    q = norm.normalize("motor", td.get(("observation", "joint_angle")).float())
+    act = norm.normalize("motor", td.get("action").float())
+    tq = norm.normalize("torque", td.get(("observation", "joint_torque")).float())
+    linear = torch.cat([q[:1], 2 * q[1:-1] - q[:-2]])
+    assert ns["eval"]["hold"]["motor"] == pytest.approx(float((q[:-1] - act[:-1]).pow(2).mean()), rel=1e-4)
+    assert ns["eval"]["linear"]["motor"] == pytest.approx(float((linear - act[:-1]).pow(2).mean()), rel=1e-4)
+    assert ns["eval"]["hold"]["torque"] == pytest.approx(float((tq[:-1] - tq[1:]).pow(2).mean()), rel=1e-4)
 
 
 def test_sensor_only_model_reports_null_image(cli, real_logs):

@@ -7,7 +7,9 @@ Reads top to bottom like one of TorchRL's sota-implementations:
 3. ``cae``: train one CAE per image view on MSE reconstruction (Eq. 1) with Adam; PNG grid;
 4. ``features``: encode every frame once with the trained encoders (stored in the run's data cache);
 5. ``mtrnn``: BPTT over whole episodes (padding masked) or slices, Eq. 11, Adam;
-6. with ``data.eval_dirs``: the next-step prediction error (feedback rates as configured) on held-out logs.
+6. the next-step prediction error (feedback rates as configured) of the model and of the "hold" and
+   "linear" predictors on the training data (``summary.json`` -> ``next_step_mse``), and with
+   ``data.eval_dirs`` on the held-out logs too (also ``eval_mse``).
 
 Checkpoints (``<run dir>/checkpoints/last.pt`` every ``train.checkpoint_every`` epochs -- in the CAE
 stage every ``train.cae_checkpoint_every`` if set --, ``final.pt`` at the end) hold the model, the
@@ -322,21 +324,38 @@ class Trainer:
             mb = mask[e[:, None], idx] & (s[:, None] + torch.arange(L)[None] < T.shape[1])
             yield xb, mb
 
-    # -- held-out next-step error -----------------------------------------------------------------
+    # -- next-step error of the model and of two trivial predictors --------------------------------
     @torch.no_grad()
-    def eval_mse(self, run_dir: Path) -> dict:
+    def next_step_mse(self, ds: EggDataset) -> dict:
+        """Eq. 11's next-step error on ``ds`` (normalised units, clean inputs, eval mode), for the model and
+        for two predictors that know nothing: "hold" (T[t+1] = T[t], no motion) and "linear" (T[t+1] =
+        2 T[t] - T[t-1], the last step repeated; hold at t = 0). All three are scored against the same
+        targets on the same steps, so a model that does not beat them has learnt no more than continuity.
+        Returns ``{"model" | "hold" | "linear": {"total", "motor", "torque", "tactile", "image"}}`` (None for a
+        modality the model does not use)."""
+        T, target, mask = self.io_sequences(ds)
+        self.model.mtrnn.eval()
+        preds = {
+            "model": mtrnn_predict(self.model.mtrnn, T, impl="fast" if self.cfg.train.fused else "plain"),
+            "hold": T,
+            "linear": torch.cat([T[:, :1], 2 * T[:, 1:] - T[:, :-1]], 1),
+        }
+        valid = mask[:, 1:] & mask[:, :-1]
+        out = {}
+        for name, y in preds.items():
+            per = masked_modality_mse(y[:, :-1], target[:, 1:], valid, io_layout(self.model_cfg))
+            out[name] = {k: (float(per[k]) if k in per else None) for k in ("total", "motor", "torque", "tactile", "image")}
+        return out
+
+    def held_out(self, run_dir: Path) -> EggDataset:
+        """The ``data.eval_dirs`` data, with the image features of the trained CAEs."""
         ds = open_data(self.cfg, "eval", run_dir)
         info = ds.modality_info
         missing = [m for m in self.model_cfg.modalities if m not in info]
         if missing:
             raise DataError(f"data.eval_dirs: the held-out data lack {missing}, which the model uses")
         self.encode_features(ds)
-        T, target, mask = self.io_sequences(ds)
-        self.model.mtrnn.eval()
-        y = mtrnn_predict(self.model.mtrnn, T, impl="fast" if self.cfg.train.fused else "plain")
-        valid = mask[:, 1:] & mask[:, :-1]
-        per = masked_modality_mse(y[:, :-1], target[:, 1:], valid, io_layout(self.model_cfg))
-        return {k: (float(per[k]) if k in per else None) for k in ("total", "motor", "torque", "tactile", "image")}
+        return ds
 
     @torch.no_grad()
     def encode_features(self, ds: EggDataset, chunk: int = 256) -> None:
@@ -452,6 +471,12 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         "notes": ds.notes,
         "wall_s": round(time.time() - t0, 2),
     }
+    next_step = {}
+    if "mtrnn" in trainer.done:
+        next_step["train"] = trainer.next_step_mse(ds)
     if cfg.data.eval_dirs:
-        summary["eval_mse"] = trainer.eval_mse(run_dir)
+        next_step["eval"] = trainer.next_step_mse(trainer.held_out(run_dir))
+        summary["eval_mse"] = next_step["eval"]["model"]
+    if next_step:
+        summary["next_step_mse"] = next_step
     return summary
