@@ -124,6 +124,18 @@ class SafetyConfig:
 
 
 @dataclass
+class EvalFeedbackConfig:
+    """``eval.feedback``: Eq. 10's feedback rates used in the rollouts, per modality; null (the default)
+    keeps the rate the checkpoint was trained with. A test-time probe of how much the trained policy leans
+    on its own predictions (e.g. ``eval.feedback.image=0.8`` on a model trained at 0.9)."""
+
+    motor: Optional[float] = None
+    torque: Optional[float] = None
+    tactile: Optional[float] = None
+    image: Optional[float] = None
+
+
+@dataclass
 class EvalConfig:
     """Closed-loop evaluation (paper: 5 trials per condition).
 
@@ -160,6 +172,7 @@ class EvalConfig:
     #: a collect dataset to take demo turner-tip trajectories from (figure); null: none
     demo_dataset: Optional[str] = None
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    feedback: EvalFeedbackConfig = field(default_factory=EvalFeedbackConfig)
 
 
 @dataclass
@@ -218,6 +231,15 @@ def register() -> None:
     ConfigStore.instance().store(name="egg_schema", node=EggConfig)
     if not OmegaConf.has_resolver("egg.shared"):
         OmegaConf.register_new_resolver("egg.shared", shared_path)
+
+
+def feedback_overrides(eval_cfg) -> dict[str, float]:
+    """The rates set in ``eval.feedback`` (``{modality: alpha}``; empty: the checkpoint's rates)."""
+    fb = eval_cfg.get("feedback") if hasattr(eval_cfg, "get") else getattr(eval_cfg, "feedback", None)
+    if fb is None:
+        return {}
+    items = fb.items() if hasattr(fb, "items") else vars(fb).items()
+    return {str(k): float(v) for k, v in items if v is not None}
 
 
 def _check(cond: bool, key: str, expected: str, found) -> None:
@@ -285,6 +307,8 @@ def validate(cfg: DictConfig) -> None:
     _check(e.trials >= 1, "eval.trials", "an integer >= 1", e.trials)
     _check(e.safety.max_step_rad >= 0, "eval.safety.max_step_rad", "a number >= 0 (0: no limit)", e.safety.max_step_rad)
     _check(e.workers >= 1, "eval.workers", "an integer >= 1", e.workers)
+    for k, v in feedback_overrides(e).items():
+        _check(0.0 <= v <= 1.0, f"eval.feedback.{k}", "a number in [0, 1] or null (the checkpoint's rate)", v)
     validate_model(cfg.model)
     validate_data_config(cfg.data)
     env_validate = _optional("envs.config", "validate")

@@ -380,7 +380,7 @@ class EvalPolicy(torch.nn.Module):
     joint targets within ``random_radius`` of home; the random baseline)."""
 
     def __init__(self, ckpt_path: str | None, kind: str = "model", threads: int = 1, seed: int = 0,
-                 random_radius: float = 0.3, home=None):
+                 random_radius: float = 0.3, home=None, feedback: dict | None = None):
         super().__init__()
         torch.set_num_threads(int(threads))
         self.kind = kind
@@ -388,7 +388,7 @@ class EvalPolicy(torch.nn.Module):
         if kind == "model":
             from egg_agent.modules.policy import load_policy_checkpoint
 
-            self.policy, *_ = load_policy_checkpoint(str(ckpt_path), image_input="image")
+            self.policy, *_ = load_policy_checkpoint(str(ckpt_path), image_input="image", feedback=feedback)
             self.policy.eval()
         self.gen = torch.Generator().manual_seed(int(seed))
         self.radius = float(random_radius)
@@ -412,9 +412,10 @@ class EvalPolicy(torch.nn.Module):
 
 
 def make_eval_policy(ckpt_path: str | None, kind: str = "model", threads: int = 1, seed: int = 0,
-                     random_radius: float = 0.3, home=None) -> EvalPolicy:
-    """Policy factory for the collector workers (each loads the checkpoint itself)."""
-    return EvalPolicy(ckpt_path, kind, threads, seed, random_radius, home)
+                     random_radius: float = 0.3, home=None, feedback: dict | None = None) -> EvalPolicy:
+    """Policy factory for the collector workers (each loads the checkpoint itself; ``feedback``: the
+    ``eval.feedback`` rates that replace the trained ones)."""
+    return EvalPolicy(ckpt_path, kind, threads, seed, random_radius, home, feedback)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -183,3 +183,56 @@ def test_safety_guard_nonfinite_observation_and_torque_stop():
     out, n4 = _step(env, n3, q + 0.2)
     assert bool(n4["safety", "event"][3]) and torch.allclose(n4["safety", "command"], n3["safety", "command"])
     env.close()
+
+
+# ------------------------------------------------------------------------------ test-time feedback rates
+
+
+def test_feedback_override_replaces_alpha(ckpts):
+    """``load_policy_checkpoint(feedback=...)`` (``eval.feedback``): the named rates replace the trained
+    ones in the config and in the cell's Eq. 10 alpha, the others stay, and the rollout changes."""
+    from egg_agent.modules.io import feedback_vector, io_layout
+    from egg_agent.modules.mtrnn import plain_sequence
+    from egg_agent.modules.policy import load_policy_checkpoint
+
+    _, base, base_cfg, _ = load_policy_checkpoint(str(ckpts["att"]), image_input="image")
+    _, model, cfg, _ = load_policy_checkpoint(str(ckpts["att"]), image_input="image", feedback={"image": 0.25})
+    assert cfg.feedback.image == 0.25 and cfg.feedback.motor == base_cfg.feedback.motor == 0.8
+    alpha = model.mtrnn.cell.alpha
+    assert torch.equal(alpha, feedback_vector(io_layout(cfg), cfg.feedback))
+    for m, a, b in io_layout(cfg):
+        want = 0.25 if m.startswith("image_") else getattr(base_cfg.feedback, m)
+        assert torch.allclose(alpha[a:b], torch.full((b - a,), want)), m
+    # the same inputs give another closed-loop prediction from step 1 on (step 0 takes T itself)
+    torch.manual_seed(0)
+    t_seq = torch.rand(1, 4, base.mtrnn.cell.io_dim)
+    with torch.no_grad():
+        y0, y1 = plain_sequence(base.mtrnn.cell, t_seq), plain_sequence(model.mtrnn.cell, t_seq)
+    assert torch.equal(y0[:, 0], y1[:, 0]) and not torch.allclose(y0[:, 1:], y1[:, 1:])
+    with pytest.raises(ValueError, match="unknown modality 'vision'"):
+        load_policy_checkpoint(str(ckpts["att"]), feedback={"vision": 0.5})
+
+
+def test_evaluate_feedback_override_cli(cli, ckpts):
+    """``eval.feedback.*`` reaches the rollouts and the summary; the run is labelled apart from the trained
+    policy; an out-of-range rate is a one-line error."""
+    args = (f"eval.checkpoint={ckpts['att']}", *TINY_ENV, "eval.ingredients=[plain]", "eval.heats=[190]",
+            "eval.trials=1", "eval.figures=false", "eval.progress=false")
+    r = cli("evaluate", *args, "eval.feedback.image=0.25", "eval.feedback.motor=0.5")
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = r.summary
+    assert s["feedback"] == {"motor": 0.5, "torque": 0.6, "tactile": 0.6, "image": 0.25}
+    assert s["feedback_override"] == {"motor": 0.5, "image": 0.25}
+    assert s["experiment"] == "tiny@eval.feedback(image=0.25,motor=0.5)"
+    base = cli("evaluate", *args)
+    assert base.returncode == 0, base.stderr[-3000:]
+    assert base.summary["feedback_override"] == {} and base.summary["experiment"] == "tiny"
+    assert base.summary["feedback"]["image"] == 0.6
+    # the same episode seed, another policy: the predictions differ after the first step
+    y_over = np.load(r.run_dir / _records(r.run_dir)[0]["arrays"])["y_io"]
+    y_base = np.load(base.run_dir / _records(base.run_dir)[0]["arrays"])["y_io"]
+    assert not np.allclose(y_over[1:], y_base[1:])
+    bad = cli("evaluate", *args, "eval.feedback.image=1.5")
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    lines = [ln for ln in bad.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and "eval.feedback.image" in lines[0] and "1.5" in lines[0], bad.stderr

@@ -62,3 +62,27 @@ def test_report_without_path_is_one_line(tmp_path):
     cfg.report.path = str(tmp_path)
     with pytest.raises(ConfigError, match="no train or evaluate run dirs"):
         report.run(cfg, tmp_path / "out")
+
+
+def test_feedback_override_evaluation_is_its_own_row(tmp_path):
+    """An evaluation with ``eval.feedback`` set is not taken as the trained policy's: ``report`` lists it
+    under its own label; the train run is matched only to a plain evaluation of its checkpoint (with
+    ``report.evaluate=false`` and none on disk, the train run is left out)."""
+    from egg_agent.commands.report import evaluations_for
+    from tests.test_eval_common import tiny_checkpoint
+    from tests.test_experiments import _compose
+
+    train_dir = tmp_path / "train"
+    ck = tiny_checkpoint(train_dir / "checkpoints" / "final.pt", name="tiny")
+    over = {"checkpoint": str(ck), "experiment": "tiny@eval.feedback(image=0.8)", "train_seed": 0,
+            "feedback_override": {"image": 0.8}}
+    plain = {"checkpoint": str(ck), "experiment": "tiny", "train_seed": 0, "feedback_override": {}}
+    train = {"command": "train", "dir": train_dir, "name": "tiny", "seed": 0, "summary": {}}
+    cfg = _compose("report.evaluate=false")
+    ev_over = {"command": "evaluate", "dir": tmp_path / "ev_over", "name": "x", "seed": 0, "summary": over}
+    ev_plain = {"command": "evaluate", "dir": tmp_path / "ev_plain", "name": "x", "seed": 0, "summary": plain}
+    items = evaluations_for(cfg, [train, ev_over], tmp_path)
+    assert [(i["experiment"], i["train_dir"]) for i in items] == [("tiny@eval.feedback(image=0.8)", None)]
+    items = evaluations_for(cfg, [train, ev_over, ev_plain], tmp_path)
+    assert sorted((i["experiment"], i["train_dir"] is not None) for i in items) == [
+        ("tiny", True), ("tiny@eval.feedback(image=0.8)", False)]

@@ -26,6 +26,7 @@ Writes into the run dir (every file atomically):
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -39,7 +40,7 @@ from omegaconf import DictConfig
 from egg_agent import checkpoint as ckpt_io
 from egg_agent.analysis.tables import by_condition, success_table
 from egg_agent.atomic import atomic_path, write_json, write_text
-from egg_agent.config import to_container
+from egg_agent.config import feedback_overrides, to_container
 from egg_agent.errors import ConfigError
 from egg_agent.logging_utils import note, progress
 from egg_agent.rollout import (
@@ -75,13 +76,14 @@ def _check(cfg: DictConfig) -> None:
         raise ConfigError(f"eval.chunk_steps: expected an integer >= 1, got {e.chunk_steps}")
 
 
-def load_for_eval(checkpoint: str):
-    """(checkpoint path, model config, state sizes) -- the checkpoint is validated here, once."""
+def load_for_eval(checkpoint: str, feedback: dict | None = None):
+    """(checkpoint path, model config, state sizes) -- the checkpoint is validated here, once.
+    ``feedback``: ``eval.feedback``'s rates, which replace the trained ones (the model config has them)."""
     from egg_agent.modules.policy import load_policy_checkpoint
 
     ck = ckpt_io.load(checkpoint)
     try:
-        _, model, model_cfg, _ = load_policy_checkpoint(ck, image_input="image")
+        _, model, model_cfg, _ = load_policy_checkpoint(ck, image_input="image", feedback=feedback)
     except (KeyError, RuntimeError, ValueError) as err:
         raise ConfigError(f"{ck['path']}: cannot build the policy from this checkpoint "
                           f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
@@ -233,8 +235,9 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     torch.set_num_threads(int(e.threads))
     model_cfg, sizes, ck_path, attention = None, None, None, None
     experiment, train_seed = cfg.name, None
+    fb_over = feedback_overrides(e) if e.policy == "model" else {}
     if e.policy == "model":
-        ck, model_cfg, sizes = load_for_eval(e.checkpoint)
+        ck, model_cfg, sizes = load_for_eval(e.checkpoint, fb_over)
         ck_path = ck["path"]
         attention = bool(model_cfg.attention)
         try:
@@ -242,13 +245,15 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
             experiment, train_seed = tconf.get("name", experiment), tconf.get("seed")
         except (KeyError, TypeError, ValueError):
             pass
+        if fb_over:  # another policy than the trained one: its own row in a report
+            experiment = f"{experiment}@eval.feedback(" + ",".join(f"{k}={v:g}" for k, v in sorted(fb_over.items())) + ")"
     env_cfg = env_config_for(cfg, model_cfg)
     schedule = make_schedule(e.ingredients, e.heats, e.trials, e.seed_base, e.seed)
     from envs import EnvConfig
 
     home = list(EnvConfig().home_qpos) if "home_qpos" not in env_cfg else list(env_cfg["home_qpos"])
     policy_kw = dict(ckpt_path=ck_path, kind=str(e.policy), threads=int(e.threads), seed=int(e.seed),
-                     random_radius=float(e.random_radius), home=home)
+                     random_radius=float(e.random_radius), home=home, feedback=fb_over or None)
     # head-camera frames are kept for the first episode (CAE figure, video) and the first video_episodes
     n_img = max(int(e.video_episodes) if e.video else 0, 1 if (e.figures or e.video or e.arrays_per_condition > 0) else 0)
     keep_images = {schedule[i].episode for i in range(min(len(schedule), n_img))}
@@ -261,7 +266,9 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     title = f"Success rate ({cfg.name}, policy={e.policy})"
     summary = {"name": cfg.name, "seed": int(cfg.seed), "policy": str(e.policy), "checkpoint": ck_path,
                "experiment": experiment if e.policy == "model" else f"{e.policy}-policy", "train_seed": train_seed,
-               "attention": attention, "eval_key": eval_key(cfg), **summarize(records, run_dir, title)}
+               "attention": attention,
+               "feedback": dataclasses.asdict(model_cfg.feedback) if model_cfg is not None else None,
+               "feedback_override": fb_over, "eval_key": eval_key(cfg), **summarize(records, run_dir, title)}
     if e.figures or e.video:
         from egg_agent.analysis import figures as figs
 

@@ -81,7 +81,7 @@ def evaluations_for(cfg: DictConfig, runs: list[dict], out_dir: Path) -> list[di
     by_ckpt = {}
     for r in evals:
         ck = r["summary"].get("checkpoint")
-        if ck:
+        if ck and not r["summary"].get("feedback_override"):  # test-time feedback rates: a row of its own
             by_ckpt.setdefault(_ckpt_key(ck), r)
     items, used = [], set()
     key = eval_key(cfg)

@@ -13,6 +13,7 @@ images ``("observation", "image", view)`` -> ``("observation", "feature", view)`
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Mapping
 
@@ -22,7 +23,7 @@ from torch import nn
 
 from egg_agent.modules.cae import CAE, DeployedEncoders, make_encoder_module
 from egg_agent.modules.config import IMAGE_VIEWS, ModelConfig, model_config_from_dict, validate
-from egg_agent.modules.io import IO_KEY, IO_SOURCE_KEYS, Layout, assemble_io, io_layout
+from egg_agent.modules.io import IO_KEY, IO_SOURCE_KEYS, Layout, assemble_io, feedback_vector, io_layout
 from egg_agent.modules.mtrnn import MTRNN, OUT_KEYS, MTRNNCell
 from egg_agent.normalize import SENSOR_KEYS, Normalizer
 
@@ -183,8 +184,21 @@ def checkpoint_model_config(ckpt: Mapping):
     return model_config_from_dict(conf)
 
 
+def with_feedback(model_cfg, overrides: Mapping[str, float] | None):
+    """``model_cfg`` with some of Eq. 10's feedback rates replaced (``{"image": 0.8}``; the other
+    modalities keep theirs). Unknown modality names are a one-line ValueError."""
+    if not overrides:
+        return model_cfg
+    fb = model_cfg.feedback
+    unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(fb)})
+    if unknown:
+        raise ValueError(f"feedback: unknown modality {unknown[0]!r} (expected motor, torque, tactile or image)")
+    return dataclasses.replace(model_cfg, feedback=dataclasses.replace(fb, **{k: float(v) for k, v in overrides.items()}))
+
+
 def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_location="cpu",
-                           inference: bool = True, inference_weights: str | None = None):
+                           inference: bool = True, inference_weights: str | None = None,
+                           feedback: Mapping[str, float] | None = None):
     """``(policy, model, model_cfg, normalizer)`` from a checkpoint file or an already loaded dict.
 
     The policy is the deployed one (``make_policy(..., inference=True)``: big CAE FC weights compressed
@@ -198,6 +212,9 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
     ``torch.load(weights_only=True, mmap=True)`` (nothing is unpickled; tensors the policy never reads --
     the CAE decoders, optimiser state -- are never paged in) and the model is built on the meta device
     and takes the loaded tensors without copies (``load_state_dict(assign=True)``).
+
+    ``feedback`` replaces some of the trained feedback rates (Eq. 10's alpha, see :func:`with_feedback`):
+    the returned ``model_cfg`` and the MTRNN cell's ``alpha`` then carry the new rates.
     """
     ckpt = path_or_ckpt
     if not isinstance(ckpt, Mapping):
@@ -213,6 +230,10 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
     else:  # a state_dict of the (training-composition) policy (it shares the model's parameters)
         policy = make_policy(model_cfg, normalizer, model, image_input)
         policy.load_state_dict(sd, assign=True)
+    if feedback:
+        model_cfg = with_feedback(model_cfg, feedback)
+        cell = model.mtrnn.cell
+        cell.alpha = feedback_vector(cell.layout, model_cfg.feedback).to(cell.alpha.dtype)
     model.eval()
     if inference or policy is None:
         policy = make_policy(model_cfg, normalizer, model, image_input, inference=inference,
