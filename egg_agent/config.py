@@ -233,13 +233,9 @@ def register() -> None:
         OmegaConf.register_new_resolver("egg.shared", shared_path)
 
 
-def feedback_overrides(eval_cfg) -> dict[str, float]:
+def feedback_overrides(eval_cfg: DictConfig) -> dict[str, float]:
     """The rates set in ``eval.feedback`` (``{modality: alpha}``; empty: the checkpoint's rates)."""
-    fb = eval_cfg.get("feedback") if hasattr(eval_cfg, "get") else getattr(eval_cfg, "feedback", None)
-    if fb is None:
-        return {}
-    items = fb.items() if hasattr(fb, "items") else vars(fb).items()
-    return {str(k): float(v) for k, v in items if v is not None}
+    return {str(k): float(v) for k, v in (eval_cfg.get("feedback") or {}).items() if v is not None}
 
 
 def _check(cond: bool, key: str, expected: str, found) -> None:
