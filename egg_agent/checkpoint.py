@@ -86,5 +86,14 @@ def load(path: str | Path) -> dict:
     return ck
 
 
+def mtrnn_trained(ck: dict) -> bool:
+    """Whether a checkpoint's MTRNN has been trained at all: its ``mtrnn`` stage finished, or is under way
+    (a ``last.pt`` written during it). A ``train.stages=[cae,features]`` run's checkpoint holds CAEs and
+    an MTRNN at its random initialisation. Checkpoints without ``done_stages`` are taken as trained."""
+    if "done_stages" not in ck:
+        return True
+    return "mtrnn" in ck["done_stages"] or (ck.get("stage") == "mtrnn" and int(ck.get("epoch", 0)) > 0)
+
+
 def config_of(ck: dict) -> dict:
     return json.loads(ck["config"])

@@ -23,9 +23,10 @@ def tiny_model_config(attention: bool = True):
                        attention=attention)
 
 
-def tiny_checkpoint(path: Path, attention: bool = True, name: str = "tiny", seed: int = 0) -> Path:
+def tiny_checkpoint(path: Path, attention: bool = True, name: str = "tiny", seed: int = 0,
+                    stage: str = "done", epoch: int = 0, done_stages=("cae", "features", "mtrnn")) -> Path:
     """A checkpoint in the train command's format (egg_agent.checkpoint.save) with an untrained model whose
-    normaliser covers the arm's home pose."""
+    normaliser covers the arm's home pose; ``stage`` / ``epoch`` / ``done_stages`` as the trainer writes them."""
     from egg_agent import checkpoint as ckpt_io
     from egg_agent.modules.policy import build_model
     from egg_agent.normalize import DEFAULT_RANGES, Normalizer
@@ -38,7 +39,7 @@ def tiny_checkpoint(path: Path, attention: bool = True, name: str = "tiny", seed
     norm = Normalizer({"motor": (home - 0.4, home + 0.4), "torque": (-torch.full((7,), 10.0), torch.full((7,), 10.0)),
                        "tactile": (torch.zeros(4), torch.full((4,), 2.0))}, DEFAULT_RANGES)
     conf = {"name": name, "seed": seed, "model": asdict(cfg)}
-    return ckpt_io.save(Path(path), stage="done", epoch=0, done_stages=["cae", "features", "mtrnn"],
+    return ckpt_io.save(Path(path), stage=stage, epoch=epoch, done_stages=list(done_stages),
                         model=model.state_dict(), normalizer=norm.state_dict(), config=json.dumps(conf),
                         history=json.dumps({}), epochs=json.dumps({}))
 

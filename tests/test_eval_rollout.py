@@ -96,6 +96,23 @@ def test_evaluate_bad_checkpoint_is_a_config_error(tmp_path):
         load_for_eval(str(bad))
 
 
+def test_evaluate_refuses_a_checkpoint_whose_mtrnn_was_never_trained(tmp_path):
+    """A ``train.stages=[cae,features]`` run's checkpoint holds an MTRNN at its random initialisation:
+    evaluating it is a one-line config error; a checkpoint written during the MTRNN stage evaluates."""
+    from egg_agent.commands.evaluate import load_for_eval
+    from egg_agent.errors import ConfigError
+
+    cae_only = tiny_checkpoint(tmp_path / "cae" / "final.pt", done_stages=("cae", "features"))
+    with pytest.raises(ConfigError, match=r"cae/final.pt: its MTRNN was never trained \(stages done: cae, features\)"):
+        load_for_eval(str(cae_only))
+    at_start = tiny_checkpoint(tmp_path / "start.pt", stage="mtrnn", epoch=0, done_stages=("cae", "features"))
+    with pytest.raises(ConfigError, match="never trained"):
+        load_for_eval(str(at_start))
+    during = tiny_checkpoint(tmp_path / "last.pt", stage="mtrnn", epoch=5, done_stages=("cae", "features"))
+    ck, model_cfg, sizes = load_for_eval(str(during))
+    assert ck["epoch"] == 5 and sizes["y_io"] == 68
+
+
 # ------------------------------------------------------------------------------------------- safety
 
 

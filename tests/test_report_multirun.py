@@ -86,3 +86,18 @@ def test_feedback_override_evaluation_is_its_own_row(tmp_path):
     items = evaluations_for(cfg, [train, ev_over, ev_plain], tmp_path)
     assert sorted((i["experiment"], i["train_dir"] is not None) for i in items) == [
         ("tiny", True), ("tiny@eval.feedback(image=0.8)", False)]
+
+
+def test_report_skips_a_train_run_without_an_mtrnn(tmp_path, capsys):
+    """A CAE-only train run (``train.stages=[cae,features]``, the run ablations take ``train.cae_from``
+    from) is skipped with a note, not evaluated, even with ``report.evaluate=true``."""
+    from egg_agent.commands.report import evaluations_for
+    from tests.test_eval_common import tiny_checkpoint
+    from tests.test_experiments import _compose
+
+    cae_dir = tmp_path / "cae"
+    tiny_checkpoint(cae_dir / "checkpoints" / "final.pt", done_stages=("cae", "features"))
+    cae_run = {"command": "train", "dir": cae_dir, "name": "tiny", "seed": 0, "summary": {"stages": ["cae", "features"]}}
+    assert evaluations_for(_compose("report.evaluate=true"), [cae_run], tmp_path) == []
+    assert "trains no MTRNN" in capsys.readouterr().err
+    assert not list(cae_dir.glob("evaluation-*"))

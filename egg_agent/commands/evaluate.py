@@ -82,6 +82,9 @@ def load_for_eval(checkpoint: str, feedback: dict | None = None):
     from egg_agent.modules.policy import load_policy_checkpoint
 
     ck = ckpt_io.load(checkpoint)
+    if not ckpt_io.mtrnn_trained(ck):
+        raise ConfigError(f"{ck['path']}: its MTRNN was never trained (stages done: {', '.join(ck['done_stages']) or 'none'}); "
+                          f"train one on these CAEs with `train train.cae_from=<this run dir>`")
     try:
         _, model, model_cfg, _ = load_policy_checkpoint(ck, image_input="image", feedback=feedback)
     except (KeyError, RuntimeError, ValueError) as err:

@@ -12,6 +12,8 @@ How evaluations are found (documented design):
   settings (``report.evaluate=true``; e.g. ``eval.trials=2 eval.workers=2``), into
   ``<train run>/evaluation-<key>/`` where ``<key>`` hashes the eval + env settings; a later report with
   the same settings reuses it, other settings evaluate again beside it;
+* a train run that trains no MTRNN (``train.stages=[cae,features]``, the CAE run ablations start from with
+  ``train.cae_from``) is skipped with a note: its MTRNN is at its random initialisation;
 * ``evaluate`` runs of the baselines (``eval.policy=random|hold``) appear as experiments
   ``random-policy`` / ``hold-policy``.
 
@@ -86,6 +88,10 @@ def evaluations_for(cfg: DictConfig, runs: list[dict], out_dir: Path) -> list[di
     items, used = [], set()
     key = eval_key(cfg)
     for t in [r for r in runs if r["command"] == "train"]:
+        stages = t["summary"].get("stages")
+        if stages is not None and "mtrnn" not in stages:
+            note(f"note: {t['dir']}: trains no MTRNN (stages {list(stages)}), skipped")
+            continue
         try:
             ck = find(t["dir"])
         except ConfigError:
