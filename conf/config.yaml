@@ -14,6 +14,13 @@ hydra:
   job:
     name: ${command}
     chdir: false
+    config:
+      override_dirname:
+        # a sweep's job dirs are named by the overrides that vary, not by paths: a path's "/" would nest
+        # the job dir (and a long one passes the 255-byte file-name limit); job.num keeps the names apart
+        exclude_keys: [command, data.paths, data.eval_dirs, data.cache_dir, train.cae_from, train.resume,
+                       collect.out, collect.replay_from, eval.checkpoint, eval.demo_dataset, report.path,
+                       report.out, hydra.sweep.dir, hydra.run.dir]
   run:
     dir: outputs/${command}/${now:%Y-%m-%d_%H-%M-%S_%f}
   sweep:

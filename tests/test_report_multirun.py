@@ -14,12 +14,13 @@ REPORT_EVAL = ["eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=2", 
 
 
 @pytest.mark.slow
-def test_report_aggregates_two_seed_multirun(cli, real_logs):
-    tr = cli("train", "+experiment=smoke", "seed=0,1", "-m")
+def test_report_aggregates_two_seed_multirun(cli, real_logs, tmp_path):
+    tr = cli("train", "+experiment=smoke", "seed=0,1", f"data.cache_dir={tmp_path / 'feature cache'}", "-m")
     assert tr.returncode == 0, tr.stderr[-3000:]
     sweep = tr.run_dir
     jobs = sorted(p.parent for p in sweep.glob("*/summary.json"))
-    assert len(jobs) == 2
+    # job dirs sit right under the sweep dir, named by the overrides that vary (not by the path given)
+    assert len(jobs) == 2 and [j.name for j in jobs] == ["0_+experiment=smoke,seed=0", "1_+experiment=smoke,seed=1"]
 
     rep = cli("report", f"report.path={sweep}", *TINY_ENV, *REPORT_EVAL)
     assert rep.returncode == 0, rep.stderr[-3000:]
