@@ -17,7 +17,11 @@ hydra:
     config:
       override_dirname:
         # a sweep's job dirs are named by the overrides that vary, not by paths: a path's "/" would nest
-        # the job dir (and a long one passes the 255-byte file-name limit); job.num keeps the names apart
+        # the job dir (and a long one passes the 255-byte file-name limit); job.num keeps the names apart.
+        # "-" and "_" instead of "=" and ",": a job dir is then a valid unquoted override value
+        # (eval.checkpoint=<job dir>, train.cae_from=<job dir>)
+        kv_sep: "-"
+        item_sep: "_"
         exclude_keys: [command, data.paths, data.eval_dirs, data.cache_dir, train.cae_from, train.resume,
                        collect.out, collect.replay_from, eval.checkpoint, eval.demo_dataset, report.path,
                        report.out, hydra.sweep.dir, hydra.run.dir]

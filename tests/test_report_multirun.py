@@ -19,8 +19,9 @@ def test_report_aggregates_two_seed_multirun(cli, real_logs, tmp_path):
     assert tr.returncode == 0, tr.stderr[-3000:]
     sweep = tr.run_dir
     jobs = sorted(p.parent for p in sweep.glob("*/summary.json"))
-    # job dirs sit right under the sweep dir, named by the overrides that vary (not by the path given)
-    assert len(jobs) == 2 and [j.name for j in jobs] == ["0_+experiment=smoke,seed=0", "1_+experiment=smoke,seed=1"]
+    # job dirs sit right under the sweep dir, named by the overrides that vary (not by the path given),
+    # in characters an unquoted override value may hold (the evaluate call below passes one as it is)
+    assert len(jobs) == 2 and [j.name for j in jobs] == ["0_+experiment-smoke_seed-0", "1_+experiment-smoke_seed-1"]
 
     rep = cli("report", f"report.path={sweep}", *TINY_ENV, *REPORT_EVAL)
     assert rep.returncode == 0, rep.stderr[-3000:]
@@ -49,6 +50,10 @@ def test_report_aggregates_two_seed_multirun(cli, real_logs, tmp_path):
     assert rep2.returncode == 0, rep2.stderr[-3000:]
     assert "evaluating" not in rep2.stderr
     assert rep2.summary["experiments"]["smoke"]["success_rate"] == exp["success_rate"]
+    # one job dir, passed unquoted, is a report source of its own (its cached evaluation)
+    rep3 = cli("report", f"report.path={jobs[0]}", *TINY_ENV, *REPORT_EVAL, "report.figures=false")
+    assert rep3.returncode == 0, rep3.stderr[-3000:]
+    assert "evaluating" not in rep3.stderr and rep3.summary["evaluations"] == 1
 
 
 def test_report_without_path_is_one_line(tmp_path):

@@ -5,6 +5,8 @@
 # MTRNN epochs, see `paper`). Measured with these settings (README, "paper_cpu and its ablations"):
 # collect 8.0 min + train 68.9 min (CAE 51, features 2, MTRNN 15) = 77 min, with other jobs beside it
 # for part of the CAE stage. 40 CAE epochs had taken 67 min (collect + train 103 min).
+# On a faster 2-core machine (AMD EPYC, 2026-12-20, run 4): collect 4.3 + CAE and features 14.1 + MTRNN
+# 11.7 min (three MTRNNs side by side) = 30 min.
 name: paper_cpu
 model:
   attention: true
