@@ -20,7 +20,7 @@ def test_report_aggregates_two_seed_multirun(cli, real_logs, tmp_path):
     sweep = tr.run_dir
     jobs = sorted(p.parent for p in sweep.glob("*/summary.json"))
     # job dirs sit right under the sweep dir, named by the overrides that vary (not by the path given),
-    # in characters an unquoted override value may hold (the evaluate call below passes one as it is)
+    # in characters an unquoted override value may hold (the last report call below passes one as it is)
     assert len(jobs) == 2 and [j.name for j in jobs] == ["0_+experiment-smoke_seed-0", "1_+experiment-smoke_seed-1"]
 
     rep = cli("report", f"report.path={sweep}", *TINY_ENV, *REPORT_EVAL)
