@@ -62,6 +62,23 @@ def test_attention_ablation_differs_only_in_the_gate(base, ablation):
     assert a == b  # same demos, sizes, feedback rates, epochs and evaluation
 
 
+def test_constant_gate_ablation_differs_only_in_the_constant():
+    """const_attention_high_cpu = no_attention_high_cpu with A = 0.5037 (about sigmoid(1/68), Eq. 4's mean
+    over 68 IO dims) instead of 1."""
+    import math
+
+    from omegaconf import OmegaConf
+
+    a = OmegaConf.to_container(_compose("+experiment=no_attention_high_cpu"))
+    b = OmegaConf.to_container(_compose("+experiment=const_attention_high_cpu"))
+    assert a["model"]["attention"] is False and b["model"]["attention"] is False
+    assert a["model"].pop("fixed_attention") == 1.0
+    c = b["model"].pop("fixed_attention")
+    assert abs(c - 1.0 / (1.0 + math.exp(-1.0 / 68))) < 1e-4
+    assert (a.pop("name"), b.pop("name")) == ("no_attention_high_cpu", "const_attention_high_cpu")
+    assert a == b
+
+
 @pytest.mark.parametrize("base,ablation,feedback", [
     ("paper", "feedback_low", (0.4, 0.2)), ("paper", "feedback_high", (0.95, 0.9)),
     ("paper_cpu", "feedback_low_cpu", (0.4, 0.2)), ("paper_cpu", "feedback_high_cpu", (0.95, 0.9)),

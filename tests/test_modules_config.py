@@ -35,6 +35,9 @@ def test_structured_config_round_trip():
         ({"modalities": ["motor", "sonar"]}, "model.modalities: expected names from"),
         ({"cae": {"mid_trimmed": -1}}, "model.cae.mid_trimmed"),
         ({"mtrnn": {"depth": 3}}, "model.mtrnn.depth: expected one of the keys"),
+        ({"fixed_attention": 0.5}, "model.fixed_attention: expected 1.0 with attention on"),
+        ({"attention": False, "fixed_attention": 0.0}, "model.fixed_attention: expected a number in (0, 1]"),
+        ({"attention": False, "fixed_attention": 1.5}, "model.fixed_attention: expected a number in (0, 1]"),
     ],
 )
 def test_validation_errors_name_the_key(patch, msg):

@@ -93,6 +93,26 @@ def test_no_attention_gives_ones():
     torch.testing.assert_close(td["mtrnn", "y_io"][1], ref["y_io"], atol=1e-6, rtol=1e-5)
 
 
+def test_constant_gate_is_the_fixed_value_and_scales_the_input_into_cf():
+    """fixed_attention: A = c on every dim, so the cell equals an A = 1 cell with W_CfIO scaled by c
+    (Eq. 7), and differs from the A = 1 cell with the same weights."""
+    c = 0.5037
+    cell = _small_cell(attention=False)
+    const = _small_cell(attention=False)
+    const.attention.fixed = c
+    mod = MTRNN(const)
+    T = torch.rand(2, 6, D) * 1.8 - 0.9
+    with set_recurrent_mode(True):
+        td = mod(TensorDict({("mtrnn", "input"): T}, [2, 6]))
+    assert torch.equal(td["mtrnn", "attention"], torch.full((2, 6, D), c))
+    ones = _paper_rollout(cell, T[1])
+    assert (td["mtrnn", "y_io"][1] - ones["y_io"]).abs().max() > 1e-3
+    with torch.no_grad():
+        cell.cf_io.weight.mul_(c)
+    ref = _paper_rollout(cell, T[1])
+    torch.testing.assert_close(td["mtrnn", "y_io"][1], ref["y_io"], atol=1e-6, rtol=1e-5)
+
+
 def test_mtrnn_matches_paper_equations():
     cell = _small_cell()
     mod = MTRNN(cell)

@@ -15,13 +15,13 @@ def _one_thread(one_torch_thread):
     """The fused kernel and the plain reference are compared at one torch thread."""
 
 
-def _cell(attention=True, bias=True, modalities=None, seed=0):
+def _cell(attention=True, bias=True, modalities=None, seed=0, fixed=1.0):
     torch.manual_seed(seed)
     cfg = ModelConfig(mtrnn=MTRNNConfig(cf_size=10, cs_size=4, bias=bias), attention=attention,
-                      feedback=FeedbackConfig(motor=0.9, torque=0.2, tactile=0.5, image=0.6))
+                      feedback=FeedbackConfig(motor=0.9, torque=0.2, tactile=0.5, image=0.6), fixed_attention=fixed)
     if modalities:
         cfg.modalities = modalities
-    return MTRNNCell(io_layout(cfg), cfg.mtrnn, cfg.feedback, attention=attention)
+    return MTRNNCell(io_layout(cfg), cfg.mtrnn, cfg.feedback, attention=attention, fixed_attention=fixed)
 
 
 def _grads(cell, T, mask, impl):
@@ -32,11 +32,13 @@ def _grads(cell, T, mask, impl):
 
 
 @pytest.mark.parametrize("backend", ["default", "torch"])
-@pytest.mark.parametrize("attention,bias", [(True, True), (False, True), (True, False)])
-def test_fast_equals_plain(attention, bias, backend, monkeypatch):
+@pytest.mark.parametrize("attention,bias,fixed", [(True, True, 1.0), (False, True, 1.0), (True, False, 1.0),
+                                                  (False, True, 0.5037)])
+def test_fast_equals_plain(attention, bias, fixed, backend, monkeypatch):
+    """``fixed`` < 1: the constant-gate ablation (A = fixed), which the fast path runs as scaled W_CfIO."""
     if backend == "torch":
         monkeypatch.setenv("EGG_AGENT_MTRNN_KERNEL", "python")
-    cell = _cell(attention, bias)
+    cell = _cell(attention, bias, fixed=fixed)
     T = torch.rand(5, 40, cell.io_dim) * 1.8 - 0.9
     mask = torch.ones(5, 40, dtype=torch.bool)
     mask[1, 25:] = mask[3, 10:] = False

@@ -78,6 +78,10 @@ class ModelConfig:
     feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
     #: Sensor-modality attention (Eqs. 2-4); False is the ``no_attention`` ablation (A == 1).
     attention: bool = True
+    #: With ``attention: false``, the constant value of A on every IO dimension: 1.0 is the paper's
+    #: ablation; 0.504 (about sigmoid(1/68), the mean of Eq. 4's A over 68 IO dims) keeps the gate's scale
+    #: and removes only its modulation (``const_attention_high_cpu``). Must be 1.0 with attention on.
+    fixed_attention: float = 1.0
     #: IO modalities present (subset of MODALITY_ORDER; T[t] always follows MODALITY_ORDER).
     modalities: list[str] = field(default_factory=lambda: list(MODALITY_ORDER))
     #: "image": the policy runs the CAE encoders on ("observation","image",view); "feature": it reads
@@ -149,6 +153,11 @@ def validate(cfg: Any, prefix: str = "model") -> Any:
         _fail(f"{prefix}.modalities", "a list containing 'motor' (the action is the predicted motor angles)", mods)
     if not isinstance(_get(cfg, "attention"), bool):
         _fail(f"{prefix}.attention", "a boolean", _get(cfg, "attention"))
+    v = _get(cfg, "fixed_attention")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < float(v) <= 1.0:
+        _fail(f"{prefix}.fixed_attention", "a number in (0, 1]", v)
+    if _get(cfg, "attention") and float(v) != 1.0:
+        _fail(f"{prefix}.fixed_attention", "1.0 with attention on (it is the constant A of attention: false)", v)
     if _get(cfg, "image_input") not in IMAGE_INPUTS:
         _fail(f"{prefix}.image_input", f"one of {IMAGE_INPUTS}", _get(cfg, "image_input"))
     if _get(cfg, "inference_weights") not in INFERENCE_WEIGHTS:

@@ -63,14 +63,16 @@ class MTRNNCell(nn.Module):
     with eager autograd; :mod:`egg_agent.modules.mtrnn_fast` computes the same thing faster.
     """
 
-    def __init__(self, layout: Layout, mtrnn: MTRNNConfig, feedback: FeedbackConfig, attention: bool = True):
+    def __init__(self, layout: Layout, mtrnn: MTRNNConfig, feedback: FeedbackConfig, attention: bool = True,
+                 fixed_attention: float = 1.0):
         super().__init__()
         self.layout = [tuple(x) for x in layout]
         d, cf, cs, bias = io_dim(layout), int(mtrnn.cf_size), int(mtrnn.cs_size), bool(mtrnn.bias)
         self.io_dim, self.cf_size, self.cs_size = d, cf, cs
         self.tau_cf, self.tau_cs = float(mtrnn.tau_cf), float(mtrnn.tau_cs)
         self.register_buffer("alpha", feedback_vector(layout, feedback))  # Eq. 10, per IO dim
-        self.attention = ModalityAttention(d, cf, enabled=attention, bias=bias)  # W_A (Eq. 2)
+        # W_A (Eq. 2); without attention A is the constant fixed_attention
+        self.attention = ModalityAttention(d, cf, enabled=attention, bias=bias, fixed=fixed_attention)
         self.cf_io = nn.Linear(d, cf, bias=bias)  # W_CfIO
         self.cf_cf = nn.Linear(cf, cf, bias=bias)  # W_CfCf
         self.cf_cs = nn.Linear(cs, cf, bias=bias)  # W_CfCs

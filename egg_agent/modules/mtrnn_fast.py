@@ -217,9 +217,13 @@ def fast_sequence(cell: MTRNNCell, t_seq: torch.Tensor) -> torch.Tensor:
     the cell's parameters; equal to :func:`~egg_agent.modules.mtrnn.plain_sequence` up to rounding."""
     att = cell.attention.enabled
     lin = cell.attention.linear
+    # A constant gate (attention off, A = fixed) is W_CfIO (fixed x_IO) = (fixed W_CfIO) x_IO: the kernels
+    # run the A = 1 path on the scaled weights and autograd carries the factor into W_CfIO's gradient.
+    fixed = 1.0 if att else cell.attention.fixed
+    w_cfio = cell.cf_io.weight if fixed == 1.0 else cell.cf_io.weight * fixed
     return _FastMTRNN.apply(
         t_seq, cell.alpha.to(t_seq.dtype), (cell.tau_cf, cell.tau_cs), att,
         lin.weight if att else None, lin.bias if att else None,
-        cell.cf_io.weight, cell.cf_io.bias, cell.cf_cf.weight, cell.cf_cf.bias, cell.cf_cs.weight, cell.cf_cs.bias,
+        w_cfio, cell.cf_io.bias, cell.cf_cf.weight, cell.cf_cf.bias, cell.cf_cs.weight, cell.cf_cs.bias,
         cell.cs_cf.weight, cell.cs_cf.bias, cell.cs_cs.weight, cell.cs_cs.bias, cell.io_cf.weight, cell.io_cf.bias,
     )
