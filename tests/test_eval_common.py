@@ -16,15 +16,16 @@ TINY_EVAL = ["eval.ingredients=[plain,corn]", "eval.heats=[180,190]", "eval.tria
              "eval.chunk_steps=16"]
 
 
-def tiny_model_config(attention: bool = True):
+def tiny_model_config(attention: bool = True, fixed_attention: float = 1.0):
     from egg_agent.modules.config import CAEConfig, ModelConfig, MTRNNConfig
 
     return ModelConfig(cae=CAEConfig(image_size=32, channels=[4, 8, 8], fc_hidden=16), mtrnn=MTRNNConfig(cf_size=8, cs_size=3),
-                       attention=attention)
+                       attention=attention, fixed_attention=fixed_attention)
 
 
 def tiny_checkpoint(path: Path, attention: bool = True, name: str = "tiny", seed: int = 0,
-                    stage: str = "done", epoch: int = 0, done_stages=("cae", "features", "mtrnn")) -> Path:
+                    stage: str = "done", epoch: int = 0, done_stages=("cae", "features", "mtrnn"),
+                    fixed_attention: float = 1.0) -> Path:
     """A checkpoint in the train command's format (egg_agent.checkpoint.save) with an untrained model whose
     normaliser covers the arm's home pose; ``stage`` / ``epoch`` / ``done_stages`` as the trainer writes them."""
     from egg_agent import checkpoint as ckpt_io
@@ -33,7 +34,7 @@ def tiny_checkpoint(path: Path, attention: bool = True, name: str = "tiny", seed
     from envs import EnvConfig
 
     torch.manual_seed(seed)
-    cfg = tiny_model_config(attention)
+    cfg = tiny_model_config(attention, fixed_attention)
     model = build_model(cfg)
     home = torch.tensor(EnvConfig().home_qpos, dtype=torch.float32)
     norm = Normalizer({"motor": (home - 0.4, home + 0.4), "torque": (-torch.full((7,), 10.0), torch.full((7,), 10.0)),

@@ -84,6 +84,18 @@ def test_no_attention_gate_is_all_ones_with_two_workers(cli, ckpts):
     assert r.summary["attention"] is False and r.summary["workers"] == 2
 
 
+def test_constant_gate_checkpoint_runs_with_its_constant(cli, tmp_path):
+    """model.fixed_attention: a gate-off checkpoint with A = 0.5037 rolls out with exactly that A, and the
+    summary records it."""
+    ck = tiny_checkpoint(tmp_path / "const.pt", attention=False, name="tiny_const", fixed_attention=0.5037)
+    r = cli("evaluate", f"eval.checkpoint={ck}", *TINY_ENV, "eval.ingredients=[plain]", "eval.heats=[190]",
+            "eval.trials=1", "eval.workers=1", "eval.figures=false", "eval.progress=false", "eval.arrays_per_condition=1")
+    assert r.returncode == 0, r.stderr[-3000:]
+    (x,) = _records(r.run_dir)
+    assert np.all(np.load(r.run_dir / x["arrays"])["attention"] == np.float32(0.5037))
+    assert r.summary["attention"] is False and r.summary["fixed_attention"] == 0.5037
+
+
 def test_evaluate_bad_checkpoint_is_a_config_error(tmp_path):
     from egg_agent.commands.evaluate import load_for_eval
     from egg_agent.errors import ConfigError

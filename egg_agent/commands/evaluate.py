@@ -270,6 +270,8 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     summary = {"name": cfg.name, "seed": int(cfg.seed), "policy": str(e.policy), "checkpoint": ck_path,
                "experiment": experiment if e.policy == "model" else f"{e.policy}-policy", "train_seed": train_seed,
                "attention": attention,
+               # the constant A of a gate-off model (1.0: the paper's ablation; model.fixed_attention)
+               "fixed_attention": float(model_cfg.fixed_attention) if model_cfg is not None and not attention else None,
                "feedback": dataclasses.asdict(model_cfg.feedback) if model_cfg is not None else None,
                "feedback_override": fb_over, "eval_key": eval_key(cfg), **summarize(records, run_dir, title)}
     if e.figures or e.video:
