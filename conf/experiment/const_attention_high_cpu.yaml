@@ -5,6 +5,8 @@
 # Against `feedback_high_cpu` (the gate) and `no_attention_high_cpu` (A = 1) it tells whether the gate's
 # effect comes from its near-constant scale or from its modulation. Same demos, sizes, epochs and
 # evaluation; start from a `paper_cpu` run's CAEs: `train.cae_from=<paper_cpu run dir>`.
+# Measured (README, run 6; 3 seeds on run 4's CAEs, 2 trials per condition): 15/48 on the trained
+# mixtures and 30/72 on the untrained ones, against the gate's 3/48 and 8/72 and A = 1's 18/48 and 30/72.
 defaults:
   - no_attention_high_cpu
 name: const_attention_high_cpu
