@@ -178,8 +178,7 @@ def mtrnn_epoch_s(episodes: int = 32, steps: int = 500, cfg: ModelConfig | None 
     cfg = ModelConfig() if cfg is None else cfg
     torch.manual_seed(0)
     layout = io_layout(cfg)
-    cell = MTRNNCell(layout, cfg.mtrnn, cfg.feedback, attention=cfg.attention,
-                             fixed_attention=cfg.fixed_attention)
+    cell = MTRNNCell.from_config(layout, cfg)
     t_seq = torch.rand(episodes, steps, layout[-1][2]) * 1.8 - 0.9
     res: dict = {"episodes": episodes, "steps": steps, "io_dim": layout[-1][2]}
 

@@ -76,7 +76,7 @@ class ModelConfig:
     cae: CAEConfig = field(default_factory=CAEConfig)
     mtrnn: MTRNNConfig = field(default_factory=MTRNNConfig)
     feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
-    #: Sensor-modality attention (Eqs. 2-4); False is the ``no_attention`` ablation (A == 1).
+    #: Sensor-modality attention (Eqs. 2-4); False is the ``no_attention`` ablation (A == fixed_attention).
     attention: bool = True
     #: With ``attention: false``, the constant value of A on every IO dimension: 1.0 is the paper's
     #: ablation; 0.504 (about sigmoid(1/68), the mean of Eq. 4's A over 68 IO dims) keeps the gate's scale

@@ -37,7 +37,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from egg_agent.modules.attention import ModalityAttention
-from egg_agent.modules.config import FeedbackConfig, MTRNNConfig
+from egg_agent.modules.config import FeedbackConfig, ModelConfig, MTRNNConfig
 from egg_agent.modules.io import IO_KEY, Layout, feedback_vector, io_dim
 
 #: Recurrent state carried in the tensordict (values at the previous step).
@@ -62,6 +62,11 @@ class MTRNNCell(nn.Module):
     This is also the "plain" per-step reference implementation: :func:`plain_sequence` loops over it
     with eager autograd; :mod:`egg_agent.modules.mtrnn_fast` computes the same thing faster.
     """
+
+    @classmethod
+    def from_config(cls, layout: Layout, cfg: ModelConfig) -> MTRNNCell:
+        """The cell a model config describes (sizes, feedback rates, the gate or its constant)."""
+        return cls(layout, cfg.mtrnn, cfg.feedback, attention=cfg.attention, fixed_attention=cfg.fixed_attention)
 
     def __init__(self, layout: Layout, mtrnn: MTRNNConfig, feedback: FeedbackConfig, attention: bool = True,
                  fixed_attention: float = 1.0):

@@ -44,8 +44,7 @@ class EggModel(nn.Module):
             {IMAGE_VIEWS[m]: CAE(cfg.cae, cfg.cae.mid_whole if m == "image_whole" else cfg.cae.mid_trimmed)
              for m, _, _ in self.layout if m in IMAGE_VIEWS}
         )
-        self.mtrnn = MTRNN(MTRNNCell(self.layout, cfg.mtrnn, cfg.feedback, attention=cfg.attention,
-                             fixed_attention=cfg.fixed_attention))
+        self.mtrnn = MTRNN(MTRNNCell.from_config(self.layout, cfg))
 
 
 def build_model(cfg: ModelConfig) -> EggModel:
