@@ -7,6 +7,7 @@
 # evaluation; start from a `paper_cpu` run's CAEs: `train.cae_from=<paper_cpu run dir>`.
 # Measured (README, run 6; 3 seeds on run 4's CAEs, 2 trials per condition): 15/48 on the trained
 # mixtures and 30/72 on the untrained ones, against the gate's 3/48 and 8/72 and A = 1's 18/48 and 30/72.
+# Over 5 seeds (trained mixtures): 29/80 (36% +- 19), against the gate's 12/80 and A = 1's 20/80.
 defaults:
   - no_attention_high_cpu
 name: const_attention_high_cpu
