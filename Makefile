@@ -23,7 +23,7 @@ lint: setup
 	$(BIN)/ruff check egg_agent envs tests
 
 demo: setup
-	$(BIN)/python -m egg_agent.pipeline --experiment quickstart
+	$(BIN)/python -m egg_agent demo
 
 bench: setup
 	$(BIN)/python -m egg_agent bench

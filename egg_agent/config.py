@@ -1,7 +1,7 @@
 """The Hydra schema: structured configs (dataclasses in Hydra's ConfigStore) for every command.
 
 Each area keeps its own configuration beside its code (LeRobot style): the sim's ``EnvConfig`` in
-``envs/config.py``, the policy's ``ModelConfig`` in ``egg_agent/modules/config.py``, the data's
+``envs/config.py``, the policy's ``ModelConfig`` in ``egg_agent/policy/config.py``, the data's
 ``DataConfig`` in ``egg_agent/data/config.py``. This module composes them with the command-level nodes
 (train, collect, eval, report, bench) into ``EggConfig``, registered as ``egg_schema`` and placed first in
 ``conf/config.yaml``'s defaults, so a wrong type or an unknown key fails at composition time. Value
@@ -20,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from egg_agent.data.config import DataConfig, validate_data_config
 from egg_agent.errors import ConfigError
-from egg_agent.modules.config import ModelConfig
+from egg_agent.policy.config import ModelConfig
 from envs.config import EnvConfig
 
 STAGES = ("cae", "features", "mtrnn")
@@ -84,7 +84,7 @@ class CollectConfig:
 
     ``mode``: ``expert`` (the privileged scripted expert), ``replay`` (open-loop replay of the joint
     commands of the expert episodes in ``replay_from``, each in a fresh episode of the same condition with
-    another seed) or ``random`` (random smooth motion); see ``egg_agent/baselines.py``."""
+    another seed) or ``random`` (random smooth motion); see :mod:`egg_agent.rollout.collect`."""
 
     ingredients: list[str] = field(default_factory=lambda: ["plain", "seaweed", "corn", "sausage"])
     heats: list[int] = field(default_factory=lambda: [180, 190])
@@ -106,11 +106,19 @@ class CollectConfig:
     frames_per_worker: int = 32
     #: store the images (False: sensors only; much smaller datasets, e.g. for baselines)
     images: bool = True
+    #: random mode: range of steps before the random motion goes home
+    random_duration: list[int] = field(default_factory=lambda: [180, 360])
+    #: demos with recoveries (DART, Laskey et al. 2017; 0: off): std (rad) of a perturbation added to every
+    #: joint command as the arm executes it; the demo records the intended command, the arm and every
+    #: sensor follow the perturbed one, so the demos show the expert correcting small errors
+    command_noise: float = 0.0
+    #: step-to-step correlation of that perturbation (AR(1) per joint; 0: white)
+    command_noise_corr: float = 0.9
 
 
 @dataclass
 class SafetyConfig:
-    """Rollout safety guard (egg_agent/rollout.py ``SafetyGuard``), the ``eval.safety`` node."""
+    """Rollout safety guard (:class:`egg_agent.rollout.safety.SafetyGuard`), the ``eval.safety`` node."""
 
     #: a prediction outside the joint limits: "hold" the last safe command or "clip" it to the limits
     out_of_range: str = "hold"
@@ -155,11 +163,9 @@ class EvalConfig:
     #: evaluation seed set (see the seed scheme above)
     seed: int = 0
     seed_base: int = 1_000_000
-    #: "model" (the checkpoint's policy); baselines: "expert" (the scripted expert), "random" (uniform targets
-    #: around home), "hold" (keep the current pose)
+    #: "model" (the checkpoint's policy); baselines: "expert" (the scripted expert, ``collect.expert``),
+    #: "random" (random smooth motion, ``collect.random_duration``), "hold" (keep the current pose)
     policy: str = "model"
-    #: radius (rad) of the random baseline's targets around the home pose
-    random_radius: float = 0.3
     #: env steps per worker per collector batch
     chunk_steps: int = 64
     #: torch threads per collector worker
@@ -252,8 +258,6 @@ def _validate_expert(overrides) -> None:
     defaults = ExpertConfig()
     choices = {"rim_direction": ((-1, 0, 1), "-1, 0 (drawn) or 1"),
                "stroke_pattern": (STROKE_PATTERNS, f"one of {list(STROKE_PATTERNS)}")}
-    ranges = {"command_noise": (lambda v: v >= 0, "a number >= 0 (rad)"),
-              "command_noise_corr": (lambda v: 0 <= v < 1, "a number in [0, 1)")}
     names = sorted(f.name for f in dataclasses.fields(ExpertConfig))
     number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)  # noqa: E731
     overrides = OmegaConf.to_container(overrides, resolve=True) if OmegaConf.is_config(overrides) else dict(overrides or {})
@@ -271,13 +275,11 @@ def _validate_expert(overrides) -> None:
             _check(number(value), where, "a number", value)
         if key in choices:
             _check(value in choices[key][0], where, choices[key][1], value)
-        if key in ranges:
-            _check(ranges[key][0](value), where, ranges[key][1], value)
 
 
 def validate(cfg: DictConfig) -> None:
     """Range checks the schema's types cannot express; raises ConfigError naming the key."""
-    from egg_agent.modules.config import validate as validate_model
+    from egg_agent.policy.config import validate as validate_model
 
     t = cfg.train
     for s in t.stages:
@@ -298,6 +300,10 @@ def validate(cfg: DictConfig) -> None:
     _check(c.workers >= 1, "collect.workers", "an integer >= 1", c.workers)
     _check(c.mode in ("expert", "replay", "random"), "collect.mode", "one of ['expert', 'replay', 'random']", c.mode)
     _check(c.frames_per_worker >= 1, "collect.frames_per_worker", "an integer >= 1", c.frames_per_worker)
+    _check(c.command_noise >= 0, "collect.command_noise", "a number >= 0 (rad)", c.command_noise)
+    _check(0 <= c.command_noise_corr < 1, "collect.command_noise_corr", "a number in [0, 1)", c.command_noise_corr)
+    _check(len(c.random_duration) == 2 and 1 <= c.random_duration[0] <= c.random_duration[1],
+           "collect.random_duration", "[lo, hi] steps with 1 <= lo <= hi", list(c.random_duration))
     _validate_expert(c.expert)
     e = cfg.eval
     _check(e.trials >= 1, "eval.trials", "an integer >= 1", e.trials)
@@ -307,15 +313,6 @@ def validate(cfg: DictConfig) -> None:
         _check(0.0 <= v <= 1.0, f"eval.feedback.{k}", "a number in [0, 1] or null (the checkpoint's rate)", v)
     validate_model(cfg.model)
     validate_data_config(cfg.data)
-    env_validate = _optional("envs.config", "validate")
-    if env_validate is not None:
-        env_validate(cfg.env)
-
-
-def _optional(module: str, name: str):
-    import importlib
-
-    return getattr(importlib.import_module(module), name, None)
 
 
 def to_container(cfg) -> dict:

@@ -1,6 +1,6 @@
 """The simulated egg-stirring task (dm_control Physics/Task, suite style, wrapped as a TorchRL env).
 
-``from envs import make_egg_env``; see ``envs/README.md`` for the design and the measured figures.
+``from envs import make_egg_env``; see ``docs/sim.md`` for the design and the measured figures.
 """
 
 import os

@@ -1,16 +1,12 @@
 """Benchmarks of the egg sim: one default episode (``sim_episode_benchmark``) and the solver/cone/condim/
-joint-type/timestep comparison (``solver_comparison``) whose figures are in ``envs/README.md``.
-
-    python -m envs.bench            # episode benchmark (JSON to stdout)
-    python -m envs.bench --solvers  # physics settings comparison table
+joint-type/timestep comparison (``solver_comparison``) whose figures are in ``docs/sim.md``.
+``python -m egg_agent bench`` runs the episode benchmark (``sim_episode_s``).
 """
 
 from __future__ import annotations
 
-import json
 import os
 import platform
-import sys
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -228,26 +224,3 @@ def _free_joint_copy(env):
     mujoco.mj_forward(model, data)
     # free-joint bodies are placed by qpos in world coordinates: shift the body reference out
     return model, data
-
-
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if "--solvers" in argv:
-        rows = solver_comparison()
-        print("| solver | cone | iters | condim | joint | timestep | steps/s | x realtime | ncon | stable |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
-        for r in rows:
-            print(f"| {r['solver']} | {r['cone']} | {r['iterations']} | {r['particle_condim']} | {r['joint']} "
-                  f"| {r['timestep']} | {r['steps_per_s']:.0f} | {r['sim_x_realtime']:.2f} | {r['ncon']} "
-                  f"| {r['stable']} |")
-        return 0
-    n = None
-    for a in argv:
-        if a.startswith("--steps="):
-            n = int(a.split("=", 1)[1])
-    print(json.dumps(sim_episode_benchmark(n_steps=n), indent=2))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,6 +1,6 @@
 """TorchRL wrapper of the egg-stirring task: :class:`EggStirEnv` (an ``EnvBase``) and :func:`make_egg_env`.
 
-Keys (DESIGN.md "Data schema"): ``("observation","image","whole"|"trimmed")`` uint8 [3, S, S],
+Keys (docs/design.md "Data schema"): ``("observation","image","whole"|"trimmed")`` uint8 [3, S, S],
 ``("observation","joint_angle"|"joint_torque")`` float32 [7], ``("observation","tactile")`` float32 [4],
 ``"action"`` float32 [7] (target joint angles), ``"reward"``, ``"done"/"terminated"/"truncated"`` and
 ``"success"`` (bool [1], true only on the final step of a successful episode).
@@ -158,7 +158,7 @@ def make_config(ingredient: str = "plain", heat: float = 190, **overrides) -> En
 
 
 def make_egg_env(ingredient: str = "plain", heat: float = 190, seed: int = 0, **overrides) -> EggStirEnv:
-    """The egg-stirring TorchRL env (DESIGN.md "Python API").  ``overrides`` are :class:`EnvConfig` fields;
+    """The egg-stirring TorchRL env (docs/design.md "Python API").  ``overrides`` are :class:`EnvConfig` fields;
     a whole ``config=EnvConfig(...)`` may be passed instead."""
     cfg = overrides.pop("config", None)
     if cfg is None:

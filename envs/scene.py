@@ -2,7 +2,7 @@
 
 The static part (stove, pan, 7-DoF right arm with a turner, head camera) is ``egg.xml`` beside this module;
 the particles (egg and ingredient pieces) and the bond pool are appended here because their number is
-config.  Design choices (measured in ``envs/bench.py``, figures in ``envs/README.md``):
+config.  Design choices (measured in ``envs/bench.py``, figures in ``docs/sim.md``):
 
 * particles are spheres on three slide joints (x, y, z) instead of free joints: no rotation DoFs, half the
   DoFs, and the CG solver converges in a few iterations;

@@ -66,11 +66,36 @@ def one_torch_thread():
     torch.set_num_threads(old)
 
 
-@pytest.fixture(scope="session")
-def real_logs() -> Path:
-    if not (REAL_LOGS / "train_normal_4_1").is_dir():
-        pytest.skip(f"real logs not found at {REAL_LOGS}")
+#: the paper's two logs in shared/real_logs (../shared next to the repo, or $EGG_AGENT_SHARED)
+PAPER_LOGS = ("train_normal_4_1", "test_normal_4_1")
+#: set to 1 to skip (not fail) the tests that need the paper's logs where shared/ is missing
+ALLOW_NO_SHARED = "EGG_AGENT_ALLOW_NO_SHARED"
+
+
+def have_paper_logs() -> bool:
+    return all((REAL_LOGS / name / "sensor_combine_2_5Hz.txt").is_file() for name in PAPER_LOGS)
+
+
+def require_paper_logs() -> Path:
+    """The folder holding the paper's logs. Missing, the test fails (a silently skipped check looks like a
+    passed one) unless ``EGG_AGENT_ALLOW_NO_SHARED=1``."""
+    if not have_paper_logs():
+        msg = (f"the paper's real logs ({', '.join(PAPER_LOGS)}) are not in {REAL_LOGS}: put the shared/ folder "
+               f"next to the repo or point EGG_AGENT_SHARED at it")
+        if os.environ.get(ALLOW_NO_SHARED) == "1":
+            pytest.skip(f"{msg} ({ALLOW_NO_SHARED}=1)")
+        pytest.fail(f"{msg}; or set {ALLOW_NO_SHARED}=1 to skip the tests that need them", pytrace=False)
     return REAL_LOGS
+
+
+@pytest.fixture
+def real_logs() -> Path:
+    return require_paper_logs()
+
+
+@pytest.fixture
+def paper_logs() -> Path:
+    return require_paper_logs()
 
 
 def last_checkpoint_epoch(run_root: Path, stage: str) -> tuple[Path | None, int]:

@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 import torch
 
-from egg_agent.collect import ScheduledEggEnv, decode_outcome, make_plan
-from egg_agent.commands.collect import collect_plan
 from egg_agent.data import EggDataset
 from egg_agent.data.real_log import export_real_log_format, read_real_log
-from envs.expert import PHASES, expert_policy
+from egg_agent.rollout.collect import collect_plan, replay_plan
+from egg_agent.rollout.env import ScheduledEggEnv, actor_policy
+from egg_agent.rollout.episodes import decode_outcome, make_schedule
+from envs.expert import PHASES
 from tests.conftest import ROOT
 
 TINY = dict(n_particles=24, cook_speed=4.0, time_limit_steps=14, image_size=32, home_hold_steps=2)
@@ -30,7 +31,7 @@ TINY_ARGS = ["env.n_particles=24", "env.cook_speed=4.0", "env.time_limit_steps=1
 def datasets(tmp_path_factory):
     """The same 3-episode plan collected with 1 and with 2 workers."""
     root = tmp_path_factory.mktemp("collect")
-    plan = make_plan(["plain", "corn"], [190], 2)[:3]
+    plan = make_schedule(["plain", "corn"], [190], 2)[:3]
     out = {}
     for w in (1, 2):
         s = collect_plan(plan, root / f"w{w}", workers=w, env_overrides=TINY, show_progress=False,
@@ -110,8 +111,11 @@ def test_export_import_round_trip_exact(datasets, tmp_path):
 class _NaNEnv(ScheduledEggEnv):
     """Torque sensor turns NaN after 3 steps."""
 
-    def _make_env(self, spec):
-        env = super()._make_env(spec)
+    def _env_for(self, ingredient, heat):
+        env = super()._env_for(ingredient, heat)
+        if getattr(env, "_nan_patched", False):
+            return env
+        env._nan_patched = True
         orig, count = env.physics.joint_torques, {"n": 0}
 
         def torques():
@@ -123,17 +127,17 @@ class _NaNEnv(ScheduledEggEnv):
 
 
 def test_nonfinite_observation_ends_episode_with_reason():
-    env = _NaNEnv(make_plan(["plain"], [190], 1), dict(TINY, time_limit_steps=40))
+    env = _NaNEnv(make_schedule(["plain"], [190], 1), dict(TINY, time_limit_steps=40), end_on_nonfinite=True)
     td = env.reset()
     for _ in range(40):
-        td = env.step(expert_policy(td))
+        td = env.step(actor_policy(td))
         nxt = td.get("next")
         assert torch.isfinite(nxt.get(("observation", "joint_torque"))).all()
         if nxt.get("done").item():
             break
         td = nxt
     assert nxt.get("done").item()
-    out = decode_outcome(nxt.get(("collect", "outcome")))
+    out = decode_outcome(nxt.get("outcome"))
     assert "nonfinite" in out["reasons"] and not out["success"]
     env.close()
 
@@ -174,14 +178,12 @@ def test_killed_collection_resumes(tmp_path):
 
 @pytest.mark.slow
 def test_baselines_replay_and_random(datasets, tmp_path):
-    from egg_agent.baselines import random_plan, replay_plan
-
     src = EggDataset(datasets[1][0])
     plan = replay_plan(src, ["plain"], [190], 1)
     assert len(plan) == 1 and plan[0].key == "replay:plain@190#0" and plan[0].replay_of == "plain@190#1"
     rec = src.episodes[_by_key(src)["plain@190#1"]]
     assert plan[0].seed != rec["seed"]
-    plan += random_plan(["corn"], [180], 1)
+    plan += make_schedule(["corn"], [180], 1, mode="random")
     s = collect_plan(plan, tmp_path / "b", workers=1, env_overrides=TINY, show_progress=False, images=False)
     assert s["episodes"] == 2
     ds = EggDataset(tmp_path / "b")
@@ -195,16 +197,17 @@ def test_baselines_replay_and_random(datasets, tmp_path):
         assert "error" not in e["outcome"]["reasons"], e
 
 
-def _run_expert(expert_cfg, steps=8):
+def _run_expert(noise=0.0, corr=0.9, steps=8):
     """(recorded actions, executed commands, joint angles) of the first steps of plain@190#0."""
-    env = ScheduledEggEnv(make_plan(["plain"], [190], 1), dict(TINY, time_limit_steps=40), expert_cfg)
+    env = ScheduledEggEnv(make_schedule(["plain"], [190], 1), dict(TINY, time_limit_steps=40),
+                          command_noise=noise, command_noise_corr=corr)
     td = env.reset()
     rec, ctrl, q = [], [], []
     for _ in range(steps):
-        td = expert_policy(td)
+        td = actor_policy(td)
         rec.append(td.get("action").numpy().astype(np.float64))
         td = env.step(td)
-        ctrl.append(env.env.physics.data.ctrl.copy())
+        ctrl.append(env.inner.physics.data.ctrl.copy())
         q.append(td.get(("next", "observation", "joint_angle")).numpy())
         td = td.get("next")
     env.close()
@@ -212,17 +215,15 @@ def _run_expert(expert_cfg, steps=8):
 
 
 def test_command_noise_perturbs_the_executed_command_not_the_recorded_one():
-    from envs.expert import ExpertConfig
-
-    rec0, ctrl0, q0 = _run_expert(ExpertConfig())
+    rec0, ctrl0, q0 = _run_expert()
     np.testing.assert_allclose(ctrl0, rec0, atol=1e-6)  # off: the arm executes what the demo records
-    noisy = ExpertConfig(command_noise=0.03, command_noise_corr=0.9)
-    rec1, ctrl1, q1 = _run_expert(noisy)
+    noisy = dict(noise=0.03, corr=0.9)
+    rec1, ctrl1, q1 = _run_expert(**noisy)
     dev = ctrl1 - rec1
     assert 0.005 < np.abs(dev).mean() < 0.06  # the executed command is the recorded one plus ~0.03 rad noise
     assert np.corrcoef(dev[1:].ravel(), dev[:-1].ravel())[0, 1] > 0.5  # correlated from step to step
     np.testing.assert_allclose(rec1[0], rec0[0], atol=1e-6)  # the first command is the clean expert's
     assert np.abs(q1 - q0).max() > 1e-3  # the arm (and so every observation) follows the perturbed command
-    rec2, ctrl2, q2 = _run_expert(noisy)  # seeded from the episode: the same demo again
+    rec2, ctrl2, q2 = _run_expert(**noisy)  # seeded from the episode: the same demo again
     np.testing.assert_array_equal(ctrl2, ctrl1)
     np.testing.assert_array_equal(q2, q1)

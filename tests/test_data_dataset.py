@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
-from data_fixtures import make_episode  # noqa: E402
-
-from egg_agent.data import DataConfig, EggDataset, EpisodeWriter, NormConfig, validate_data_config  # noqa: E402
-from egg_agent.errors import ConfigError, DataError  # noqa: E402
-from egg_agent.normalize import Normalizer  # noqa: E402
+from egg_agent.data import DataConfig, EggDataset, EpisodeWriter, NormConfig, validate_data_config
+from egg_agent.data.normalize import Normalizer
+from egg_agent.errors import ConfigError, DataError
+from tests.fixtures.data_fixtures import make_episode
 
 LENGTHS = (7, 12, 4, 9)
 

@@ -3,29 +3,34 @@
 from __future__ import annotations
 
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
-from data_fixtures import SENSOR, write_log  # noqa: E402
+from egg_agent.data import EggDataset, build_dataset, export_real_log_format, read_real_log
+from egg_agent.errors import DataError
+from tests.conftest import REAL_LOGS, have_paper_logs
+from tests.fixtures.data_fixtures import SENSOR, make_episode, write_log
 
-from egg_agent.data import EggDataset, build_dataset, export_real_log_format, read_real_log  # noqa: E402
-from egg_agent.errors import DataError  # noqa: E402
-
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "real_logs"
-if not REAL.is_dir():
-    REAL = Path("/work/shared/real_logs")
-needs_real = pytest.mark.skipif(not (REAL / "train_normal_4_1").is_dir(), reason="real logs not available")
+#: "paper": the paper's train log, where shared/ is there; "written": a small log in the same shape written by
+#: the test (sensors with the extra row, both image lists, both feature files, no image files)
+LOG_SOURCES = (["paper"] if have_paper_logs() else []) + ["written"]
 
 
-@needs_real
+@pytest.fixture(params=LOG_SOURCES)
+def real_format_log(request, tmp_path) -> tuple[Path, int]:
+    """(folder, image rows T) of a log in the real-log format as the paper's are: no images, only features."""
+    if request.param == "paper":
+        return REAL_LOGS / "train_normal_4_1", 529
+    write_log(tmp_path / "written_log", T=11, images=False)
+    return tmp_path / "written_log", 11
+
+
 @pytest.mark.parametrize("name,sensor_rows,T", [("train_normal_4_1", 530, 529), ("test_normal_4_1", 491, 490)])
-def test_real_logs_load(name, sensor_rows, T):
-    td, meta, notes = read_real_log(REAL / name)
+def test_real_logs_load(paper_logs, name, sensor_rows, T):
+    td, meta, notes = read_real_log(paper_logs / name)
     assert td.batch_size == torch.Size([T])
     assert td["observation", "joint_angle"].shape == (T, 7) and td["observation", "joint_angle"].dtype == torch.float32
     assert td["observation", "joint_torque"].shape == (T, 7)
@@ -40,7 +45,7 @@ def test_real_logs_load(name, sensor_rows, T):
     f = td["observation", "feature", "trimmed"]
     assert 0 <= f.min() and f.max() <= 1
     # first sensor row is all zeros but its joint angles; action = next step's angles, incl. the extra row
-    raw = np.loadtxt(REAL / name / SENSOR)
+    raw = np.loadtxt(paper_logs / name / SENSOR)
     assert raw.shape == (sensor_rows, 18)
     assert torch.equal(td["observation", "joint_angle"], torch.from_numpy(raw[:T, :7].astype(np.float32)))
     assert torch.equal(td["action"], torch.from_numpy(raw[1:T + 1, :7].astype(np.float32)))
@@ -50,24 +55,24 @@ def test_real_logs_load(name, sensor_rows, T):
     assert "images missing" in text and "serving sensors and features" in text
 
 
-@needs_real
-def test_real_logs_build_dataset_and_cache(tmp_path):
-    ds = build_dataset([str(REAL / "train_normal_4_1")], tmp_path / "ds")
-    assert len(ds) == 1 and ds.lengths == [529]
+def test_real_logs_build_dataset_and_cache(tmp_path, real_format_log):
+    log, T = real_format_log
+    ds = build_dataset([str(log)], tmp_path / "ds")
+    assert len(ds) == 1 and ds.lengths == [T]
     assert ds.modalities == ["image_whole", "image_trimmed", "torque", "tactile", "motor"]
     assert ds.modality_info["image_whole"] == {"images": False, "features": True, "dim": 20}
     assert ds.feature_dims == {"whole": 20, "trimmed": 30}
     assert any("images missing" in n for n in ds.notes)
     mtime = (tmp_path / "ds" / "meta.json").stat().st_mtime_ns
-    ds2 = build_dataset([str(REAL / "train_normal_4_1")], tmp_path / "ds")  # cached: not rebuilt
+    ds2 = build_dataset([str(log)], tmp_path / "ds")  # cached: not rebuilt
     assert (tmp_path / "ds" / "meta.json").stat().st_mtime_ns == mtime and ds2.notes == ds.notes
 
 
-@needs_real
-def test_real_log_export_import_exact(tmp_path):
-    ds = build_dataset([str(REAL / "train_normal_4_1")], tmp_path / "ds")
+def test_real_log_export_import_exact(tmp_path, real_format_log):
+    log, T = real_format_log
+    ds = build_dataset([str(log)], tmp_path / "ds")
     out = export_real_log_format(ds, 0, tmp_path / "exported")
-    assert len((out / SENSOR).read_text().splitlines()) == 530  # the +1 sensor row convention
+    assert len((out / SENSOR).read_text().splitlines()) == T + 1  # the +1 sensor row convention
     assert all(line.endswith(" ") for line in (out / SENSOR).read_text().splitlines())
     back, meta, notes = read_real_log(out)
     orig = ds.load_episode(0)
@@ -77,7 +82,7 @@ def test_real_log_export_import_exact(tmp_path):
         assert torch.equal(back.get(key), orig.get(key)), key
     # the exported files equal the original files numerically
     np.testing.assert_array_equal(np.loadtxt(out / SENSOR).astype(np.float32),
-                                  np.loadtxt(REAL / "train_normal_4_1" / SENSOR).astype(np.float32))
+                                  np.loadtxt(log / SENSOR).astype(np.float32))
 
 
 def test_synthetic_log_with_images(tmp_path):
@@ -216,8 +221,6 @@ def test_failed_rebuild_keeps_previous_build(tmp_path):
 def test_sim_episode_export_import(tmp_path):
     """A sim episode exports too; sensors, images and features come back exactly; the action (not part
     of the real-log format) comes back as the next step's joint angles, the last one as exported."""
-    from data_fixtures import make_episode
-
     from egg_agent.data import EpisodeWriter
 
     w = EpisodeWriter(tmp_path / "sim", image_size=8)

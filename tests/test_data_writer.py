@@ -13,11 +13,9 @@ from pathlib import Path
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
-from data_fixtures import make_episode  # noqa: E402
-
-from egg_agent.data import EggDataset, EpisodeWriter, build_dataset  # noqa: E402
-from egg_agent.errors import DataError  # noqa: E402
+from egg_agent.data import EggDataset, EpisodeWriter, build_dataset
+from egg_agent.errors import DataError
+from tests.fixtures.data_fixtures import make_episode
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,9 +83,8 @@ def test_unlisted_episode_folder_is_recovered(tmp_path):
 
 
 KILLED_WRITER = textwrap.dedent("""
-    import sys, time
-    sys.path.insert(0, {fixtures!r})
-    from data_fixtures import make_episode
+    import time
+    from tests.fixtures.data_fixtures import make_episode  # the repo root is on PYTHONPATH
     from tensordict import TensorDict
     from egg_agent.data import EpisodeWriter
     w = EpisodeWriter({root!r}, image_size=16)
@@ -109,7 +106,7 @@ KILLED_WRITER = textwrap.dedent("""
 @pytest.mark.slow
 def test_sigkill_mid_episode_then_resume(tmp_path):
     root = tmp_path / "d"
-    script = KILLED_WRITER.format(fixtures=str(ROOT / "tests" / "fixtures"), root=str(root))
+    script = KILLED_WRITER.format(root=str(root))
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=env, cwd=ROOT)
     try:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.test_eval_common import TINY_ENV, TINY_EVAL, tiny_checkpoint
+from tests.helpers import TINY_ENV, TINY_EVAL, tiny_checkpoint
 
 TINY_ENV_CFG = {"n_particles": 12, "time_limit_steps": 6, "render_height": 48, "render_width": 48, "image_size": 32,
                 "min_steps_before_home_end": 2}
@@ -97,8 +97,8 @@ def test_constant_gate_checkpoint_runs_with_its_constant(cli, tmp_path):
 
 
 def test_evaluate_bad_checkpoint_is_a_config_error(tmp_path):
-    from egg_agent.commands.evaluate import load_for_eval
     from egg_agent.errors import ConfigError
+    from egg_agent.rollout.evaluate import load_for_eval
 
     with pytest.raises(ConfigError, match="checkpoint"):
         load_for_eval(str(tmp_path / "nope"))
@@ -111,8 +111,8 @@ def test_evaluate_bad_checkpoint_is_a_config_error(tmp_path):
 def test_evaluate_refuses_a_checkpoint_whose_mtrnn_was_never_trained(tmp_path):
     """A ``train.stages=[cae,features]`` run's checkpoint holds an MTRNN at its random initialisation:
     evaluating it is a one-line config error; a checkpoint written during the MTRNN stage evaluates."""
-    from egg_agent.commands.evaluate import load_for_eval
     from egg_agent.errors import ConfigError
+    from egg_agent.rollout.evaluate import load_for_eval
 
     cae_only = tiny_checkpoint(tmp_path / "cae" / "final.pt", done_stages=("cae", "features"))
     with pytest.raises(ConfigError, match=r"cae/final.pt: its MTRNN was never trained \(stages done: cae, features\)"):
@@ -129,9 +129,11 @@ def test_evaluate_refuses_a_checkpoint_whose_mtrnn_was_never_trained(tmp_path):
 
 
 def _env():
-    from egg_agent.rollout import EpisodeSpec, make_eval_env
+    from egg_agent.rollout.episodes import EpisodeSpec
+    from egg_agent.rollout.runner import make_rollout_env
 
-    return make_eval_env([EpisodeSpec(0, "plain", 190.0, 1_000_000)], TINY_ENV_CFG, None, {"out_of_range": "hold"})
+    return make_rollout_env([EpisodeSpec(0, "plain", 190.0, 0, 1_000_000, "policy")], TINY_ENV_CFG,
+                            safety={"out_of_range": "hold"})
 
 
 def _step(env, td, action):
@@ -162,10 +164,12 @@ def test_safety_guard_holds_last_safe_command():
 
 
 def test_safety_guard_rate_limit():
-    from egg_agent.rollout import SAFETY_EVENTS, EpisodeSpec, make_eval_env
+    from egg_agent.rollout.episodes import EpisodeSpec
+    from egg_agent.rollout.runner import make_rollout_env
+    from egg_agent.rollout.safety import SAFETY_EVENTS
 
-    env = make_eval_env([EpisodeSpec(0, "plain", 190.0, 1_000_000)], TINY_ENV_CFG, None,
-                        {"out_of_range": "hold", "max_step_rad": 0.1})
+    env = make_rollout_env([EpisodeSpec(0, "plain", 190.0, 0, 1_000_000, "policy")], TINY_ENV_CFG,
+                           safety={"out_of_range": "hold", "max_step_rad": 0.1})
     td = env.reset()
     q0 = td["observation", "joint_angle"].clone()
     target = q0.clone()
@@ -220,9 +224,9 @@ def test_safety_guard_nonfinite_observation_and_torque_stop():
 def test_feedback_override_replaces_alpha(ckpts):
     """``load_policy_checkpoint(feedback=...)`` (``eval.feedback``): the named rates replace the trained
     ones in the config and in the cell's Eq. 10 alpha, the others stay, and the rollout changes."""
-    from egg_agent.modules.io import feedback_vector, io_layout
-    from egg_agent.modules.mtrnn import plain_sequence
-    from egg_agent.modules.policy import load_policy_checkpoint
+    from egg_agent.policy.io import feedback_vector, io_layout
+    from egg_agent.policy.model import load_policy_checkpoint
+    from egg_agent.policy.mtrnn import plain_sequence
 
     _, base, base_cfg, _ = load_policy_checkpoint(str(ckpts["att"]), image_input="image")
     _, model, cfg, _ = load_policy_checkpoint(str(ckpts["att"]), image_input="image", feedback={"image": 0.25})

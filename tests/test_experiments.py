@@ -6,17 +6,17 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
+from egg_agent.cli import conf_dir
 from egg_agent.config import register, validate
 from egg_agent.errors import ConfigError
-from tests.conftest import ROOT
 
-EXPERIMENTS = sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml"))
+EXPERIMENTS = sorted(p.stem for p in (conf_dir() / "experiment").glob("*.yaml"))
 
 
 def _compose(*overrides):
     register()
     GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose(config_name="config", overrides=["command=train", *overrides])
     GlobalHydra.instance().clear()
     return cfg
@@ -96,8 +96,9 @@ def test_feedback_ablation_differs_only_in_the_rates(base, ablation, feedback):
 
 
 @pytest.mark.parametrize("override,needle", [
-    ("+collect.expert.command_noise=-0.1", "collect.expert.command_noise"),
-    ("+collect.expert.command_noise_corr=1.0", "collect.expert.command_noise_corr"),
+    ("collect.command_noise=-0.1", "collect.command_noise"),
+    ("collect.command_noise_corr=1.0", "collect.command_noise_corr"),
+    ("collect.random_duration=[5,2]", "collect.random_duration"),
 ])
 def test_bad_command_noise_is_a_config_error(override, needle):
     with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):

@@ -2,8 +2,8 @@
 
 import pytest
 
-from egg_agent import bench_model
-from egg_agent.modules.config import CAEConfig, ModelConfig, MTRNNConfig
+from egg_agent.analysis import bench as bench_model
+from egg_agent.policy.config import CAEConfig, ModelConfig, MTRNNConfig
 
 SMALL = ModelConfig(cae=CAEConfig(image_size=16, fc_hidden=8), mtrnn=MTRNNConfig(cf_size=6, cs_size=3))
 

@@ -4,8 +4,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from egg_agent.modules.cae import CAE, make_encoder_module
-from egg_agent.modules.config import CAEConfig
+from egg_agent.policy.cae import CAE, make_encoder_module
+from egg_agent.policy.config import CAEConfig
 
 
 def test_cae_table1_shapes_128():
@@ -89,7 +89,7 @@ def test_latent_batch_norm_keeps_the_features_informative(norm, informative):
 
 
 def test_latent_batch_norm_is_folded_for_inference():
-    from egg_agent.modules.cae import DeployedEncoders, latent_linear
+    from egg_agent.policy.cae import DeployedEncoders, latent_linear
 
     torch.manual_seed(0)
     cae = CAE(CAEConfig(image_size=16, fc_hidden=8), mid=6)

@@ -6,7 +6,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from egg_agent.errors import ConfigError
-from egg_agent.modules.config import ModelConfig, model_config_from_dict, validate
+from egg_agent.policy.config import ModelConfig, model_config_from_dict, validate
 
 
 def test_defaults_are_the_paper_settings():

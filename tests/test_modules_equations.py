@@ -5,10 +5,10 @@ import torch
 from tensordict import TensorDict
 from torchrl.modules import set_recurrent_mode
 
-from egg_agent.modules.attention import ModalityAttention
-from egg_agent.modules.config import FeedbackConfig, ModelConfig, MTRNNConfig
-from egg_agent.modules.io import io_layout
-from egg_agent.modules.mtrnn import MTRNN, MTRNNCell
+from egg_agent.policy.attention import ModalityAttention
+from egg_agent.policy.config import FeedbackConfig, ModelConfig, MTRNNConfig
+from egg_agent.policy.io import io_layout
+from egg_agent.policy.mtrnn import MTRNN, MTRNNCell
 
 D, CF, CS = 18, 5, 3
 

@@ -6,11 +6,12 @@ import shutil
 import pytest
 import torch
 
-from egg_agent.modules import mtrnn_ckernel, mtrnn_fast
-from egg_agent.modules.config import ModelConfig, MTRNNConfig
-from egg_agent.modules.io import io_layout
-from egg_agent.modules.loss import mtrnn_loss
-from egg_agent.modules.mtrnn import MTRNNCell
+from egg_agent.policy.config import ModelConfig, MTRNNConfig
+from egg_agent.policy.fast import bptt as mtrnn_fast
+from egg_agent.policy.fast import ckernel as mtrnn_ckernel
+from egg_agent.policy.io import io_layout
+from egg_agent.policy.loss import mtrnn_loss
+from egg_agent.policy.mtrnn import MTRNNCell
 
 
 @pytest.fixture(autouse=True)

@@ -12,10 +12,10 @@ from torchrl.envs import EnvBase, InitTracker, TransformedEnv
 from torchrl.modules import set_recurrent_mode
 from torchrl.modules.utils import get_primers_from_module
 
-from egg_agent.modules.config import CAEConfig, ModelConfig, MTRNNConfig
-from egg_agent.modules.io import io_layout
-from egg_agent.modules.policy import build_model, load_policy_checkpoint, make_io_module, make_policy
-from egg_agent.normalize import DEFAULT_RANGES, Normalizer
+from egg_agent.data.normalize import DEFAULT_RANGES, Normalizer
+from egg_agent.policy.config import CAEConfig, ModelConfig, MTRNNConfig
+from egg_agent.policy.io import io_layout
+from egg_agent.policy.model import build_model, load_policy_checkpoint, make_io_module, make_policy
 
 SENSORS = ["torque", "tactile", "motor"]
 
@@ -155,7 +155,7 @@ def test_checkpoint_round_trip(tmp_path):
 
 def test_normalisation_matches_normalizer_including_constant_dims():
     norm = Normalizer({"motor": (torch.tensor([-3.0, 0.5, 1.0, 0, 0, 0, 0]), torch.tensor([-2.9, 0.5, 2.0, 1, 1, 1, 1]))}, DEFAULT_RANGES)
-    from egg_agent.modules.policy import MotorAction, NormalizeSensors
+    from egg_agent.policy.model import MotorAction, NormalizeSensors
 
     x = torch.tensor([[-2.95, 0.5, 1.7, 0.2, 0.3, 0.4, 0.9]])
     td = NormalizeSensors(norm, ["motor"])(TensorDict({("observation", "joint_angle"): x}, [1]))

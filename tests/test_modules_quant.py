@@ -13,18 +13,18 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from egg_agent.data.normalize import DEFAULT_RANGES, Normalizer
 from egg_agent.errors import ConfigError
-from egg_agent.modules.cae import DeployedEncoders
-from egg_agent.modules.config import CAEConfig, ModelConfig, MTRNNConfig, validate
-from egg_agent.modules.policy import build_model, load_policy_checkpoint, make_policy
-from egg_agent.modules.quant import (
+from egg_agent.policy.cae import DeployedEncoders
+from egg_agent.policy.config import CAEConfig, ModelConfig, MTRNNConfig, validate
+from egg_agent.policy.fast.quant import (
     BF16Linear,
     Int8Linear,
     quantize_for_inference,
     quantize_int8_per_channel,
     weights_bytes,
 )
-from egg_agent.normalize import DEFAULT_RANGES, Normalizer
+from egg_agent.policy.model import build_model, load_policy_checkpoint, make_policy
 
 FEATURE_ATOL = 0.02
 Y_ATOL = 0.02

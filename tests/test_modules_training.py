@@ -4,10 +4,10 @@
 import pytest
 import torch
 
-from egg_agent.modules.config import FeedbackConfig, ModelConfig, MTRNNConfig
-from egg_agent.modules.io import io_layout
-from egg_agent.modules.loss import mtrnn_loss, mtrnn_predict
-from egg_agent.modules.mtrnn import MTRNNCell
+from egg_agent.policy.config import FeedbackConfig, ModelConfig, MTRNNConfig
+from egg_agent.policy.io import io_layout
+from egg_agent.policy.loss import mtrnn_loss, mtrnn_predict
+from egg_agent.policy.mtrnn import MTRNNCell
 
 
 @pytest.fixture(autouse=True)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_eval_common import TINY_ENV
+from tests.helpers import TINY_ENV
 
 REPORT_EVAL = ["eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=2", "eval.progress=false"]
 
@@ -74,8 +74,8 @@ def test_feedback_override_evaluation_is_its_own_row(tmp_path):
     """An evaluation with ``eval.feedback`` set is not taken as the trained policy's: ``report`` lists it
     under its own label; the train run is matched only to a plain evaluation of its checkpoint (with
     ``report.evaluate=false`` and none on disk, the train run is left out)."""
-    from egg_agent.commands.report import evaluations_for
-    from tests.test_eval_common import tiny_checkpoint
+    from egg_agent.analysis.report import evaluations_for
+    from tests.helpers import tiny_checkpoint
     from tests.test_experiments import _compose
 
     train_dir = tmp_path / "train"
@@ -97,8 +97,8 @@ def test_feedback_override_evaluation_is_its_own_row(tmp_path):
 def test_report_skips_a_train_run_without_an_mtrnn(tmp_path, capsys):
     """A CAE-only train run (``train.stages=[cae,features]``, the run ablations take ``train.cae_from``
     from) is skipped with a note, not evaluated, even with ``report.evaluate=true``."""
-    from egg_agent.commands.report import evaluations_for
-    from tests.test_eval_common import tiny_checkpoint
+    from egg_agent.analysis.report import evaluations_for
+    from tests.helpers import tiny_checkpoint
     from tests.test_experiments import _compose
 
     cae_dir = tmp_path / "cae"

@@ -13,9 +13,9 @@ import mujoco
 import pytest
 import torch
 
-from egg_agent import checkpoint as ckpt_io
+from egg_agent.data.normalize import Normalizer
 from egg_agent.data.real_log import read_real_log
-from egg_agent.normalize import Normalizer
+from egg_agent.training import checkpoint as ckpt_io
 from tests.conftest import ROOT, SHARED, last_checkpoint_epoch
 
 pytestmark = pytest.mark.slow
@@ -96,7 +96,7 @@ def test_resume_after_kill_matches_uninterrupted(tmp_path, real_logs):
 
 
 def test_cae_batches_never_end_on_a_single_frame():
-    from egg_agent.commands.train import cae_batches
+    from egg_agent.training.trainer import cae_batches
 
     assert cae_batches(64, 32) == [(0, 32), (32, 64)]
     assert cae_batches(65, 32) == [(0, 32), (32, 65)]  # a lone last frame joins the batch before

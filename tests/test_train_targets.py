@@ -3,19 +3,14 @@ step t, or the measured angles at t+1), on a real dataset on disk."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
-from data_fixtures import make_episode  # noqa: E402
-
-from egg_agent.commands.train import Trainer, make_model_config  # noqa: E402
 from egg_agent.data import EggDataset, EpisodeWriter  # noqa: E402
-from egg_agent.modules.io import io_layout  # noqa: E402
-from egg_agent.modules.policy import build_model  # noqa: E402
+from egg_agent.policy.io import io_layout  # noqa: E402
+from egg_agent.policy.model import build_model  # noqa: E402
+from egg_agent.training.trainer import Trainer, make_model_config  # noqa: E402
+from tests.fixtures.data_fixtures import make_episode  # noqa: E402
 from tests.test_experiments import _compose  # noqa: E402
 
 

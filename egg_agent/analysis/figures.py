@@ -47,7 +47,7 @@ def _norm01(x: np.ndarray) -> np.ndarray:
 
 
 def layout_of(model_cfg) -> list[tuple[str, int, int]]:
-    from egg_agent.modules.io import io_layout
+    from egg_agent.policy.io import io_layout
 
     return [tuple(x) for x in io_layout(model_cfg)]
 
@@ -345,7 +345,7 @@ def eval_figures(run_dir: Path, records: list[dict], model_cfg, ckpt_path: str |
             out["pca_cs"] = str(p)
         frames = {v: eps[0][1].get(f"frames_{v}") for v in ("whole", "trimmed")}
         if ckpt_path and any(f is not None for f in frames.values()):
-            from egg_agent.modules.policy import load_policy_checkpoint
+            from egg_agent.policy.model import load_policy_checkpoint
 
             _, model, _, _ = load_policy_checkpoint(ckpt_path, image_input="image")
             p = cae_reconstructions(model, {k: v for k, v in frames.items() if v is not None}, fdir / "cae_reconstructions.png")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections import Counter, OrderedDict
 
-from egg_agent.rollout import condition_name
+from egg_agent.rollout.episodes import condition_label as condition_name
 
 
 def by_condition(records: list[dict]) -> OrderedDict:

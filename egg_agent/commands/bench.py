@@ -1,4 +1,4 @@
-"""``python -m egg_agent bench``: the performance benchmarks of DESIGN.md, in one run.
+"""``python -m egg_agent bench``: the performance benchmarks of docs/design.md, in one run.
 
 Writes ``bench.json`` (``policy_step_ms: {median, p90}``, ``mtrnn_epoch_s: {ours, plain}`` measured in
 the same run on the same data, ``policy_peak_rss_mb``, ``sim_episode_s``, ``machine``) and ``bench.md``
@@ -12,10 +12,10 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-from egg_agent import bench_model
+from egg_agent.analysis import bench as bench_model
 from egg_agent.atomic import write_json, write_text
-from egg_agent.logging_utils import note
-from egg_agent.modules.config import model_config_from_dict
+from egg_agent.logs import note
+from egg_agent.policy.config import model_config_from_dict
 
 
 def markdown(b: dict) -> str:

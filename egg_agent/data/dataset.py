@@ -22,10 +22,10 @@ from tensordict import TensorDict
 from egg_agent.atomic import atomic_path, write_json
 from egg_agent.data import schema as S
 from egg_agent.data.config import NormConfig
+from egg_agent.data.normalize import Normalizer
 from egg_agent.data.real_log import SENSOR_FILE, is_real_log, read_real_log
 from egg_agent.data.writer import EpisodeWriter, read_meta
 from egg_agent.errors import DataError
-from egg_agent.normalize import Normalizer
 
 CACHE = "cache"
 FEATURES = "features"

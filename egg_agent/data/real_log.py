@@ -1,4 +1,4 @@
-"""Reading (and writing) the paper's real-robot log folders (DESIGN.md, "Real robot log format").
+"""Reading (and writing) the paper's real-robot log folders (docs/design.md, "Real robot log format").
 
 A log folder (e.g. ``train_normal_4_1``) holds::
 
@@ -130,7 +130,7 @@ def _length_error(folder: Path, sensor: Path, n_sensor: int, ref: Path, n_ref: i
 
 def read_real_log(folder: str | os.PathLike, image_size: int = 128, interpolation: str = "area"
                   ) -> tuple[TensorDict, dict, list[str]]:
-    """Read one real-log folder into an episode TensorDict [T] (DESIGN.md "Data schema").
+    """Read one real-log folder into an episode TensorDict [T] (docs/design.md "Data schema").
 
     Returns ``(episode, meta, notes)``: ``meta`` is JSON-able (source "real_log", origin, length, row
     counts, what is present); ``notes`` are one-line, human-readable statements of what was done about the

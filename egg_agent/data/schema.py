@@ -1,4 +1,4 @@
-"""The on-disk dataset format shared by sim demos and imported real logs (DESIGN.md, "Data schema").
+"""The on-disk dataset format shared by sim demos and imported real logs (docs/design.md, "Data schema").
 
 Layout of a dataset directory::
 

@@ -1,1 +1,0 @@
-# DataConfig defaults (egg_agent/data/config.py).

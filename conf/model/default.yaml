@@ -1,1 +1,0 @@
-# ModelConfig defaults (egg_agent/modules/config.py): the paper's CAE + attention MTRNN.

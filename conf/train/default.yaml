@@ -1,1 +1,0 @@
-# TrainConfig defaults (egg_agent/config.py): the paper's epochs.

@@ -1,0 +1,208 @@
+"""Model hyper-parameters (paper, Sec. "Proposed learning model", Tables I-II, Eq. 10).
+
+Plain dataclasses with list defaults (``field(default_factory=...)``) so they work as OmegaConf / Hydra
+structured configs. Every size, time constant and feedback rate used by :mod:`egg_agent.policy` comes
+from here; :func:`validate` checks value ranges and raises :class:`egg_agent.errors.ConfigError` with one
+line naming the offending key.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any
+
+from egg_agent.errors import ConfigError
+
+#: IO modalities in the order they appear in T[t] (Eq. 5: image features, torque, tactile, motor).
+MODALITY_ORDER = ["image_whole", "image_trimmed", "torque", "tactile", "motor"]
+#: Image modality -> camera view name used in the data keys ("observation", "image"|"feature", view).
+IMAGE_VIEWS = {"image_whole": "whole", "image_trimmed": "trimmed"}
+#: Widths of the sensor modalities (robot hardware: 7 joints, 4 tactile sensors).
+SENSOR_DIMS = {"torque": 7, "tactile": 4, "motor": 7}
+#: Supported CAE output activations (see :mod:`egg_agent.policy.cae`).
+CAE_OUTPUT_ACTIVATIONS = ["sigmoid", "relu"]
+CAE_LATENT_NORMS = ("batch", "none")
+#: Where the policy takes image features from: encode the raw images, or read precomputed features.
+IMAGE_INPUTS = ["image", "feature"]
+#: Weight formats of the deployed policy's big matrices (see :mod:`egg_agent.policy.fast.quant`).
+INFERENCE_WEIGHTS = ["fp32", "bf16", "int8"]
+
+
+@dataclass
+class CAEConfig:
+    """Table I. ``channels`` are the three stride-2 convolutions; the FC width is 32*(S/8)^2 (8192 at 128)."""
+
+    image_size: int = 128
+    channels: list[int] = field(default_factory=lambda: [8, 16, 32])
+    kernel: int = 4
+    stride: int = 2
+    fc_hidden: int = 1000
+    mid_whole: int = 20
+    mid_trimmed: int = 30
+    #: Table I lists ReLU for the last deconvolution; sigmoid keeps reconstructions in [0, 1] like the
+    #: normalised images (our default, documented deviation). "relu" reproduces the table literally.
+    output_activation: str = "sigmoid"
+    #: "batch": batch normalisation of the latent's pre-activation, before its sigmoid (our default,
+    #: documented deviation: without it the latent saturates at 1 for every frame within ~25 Adam steps
+    #: on the sim's camera, whose frames differ little, and the image features carry nothing); folded into
+    #: the FC layer for inference. "none": Table I literally.
+    latent_norm: str = "batch"
+
+
+@dataclass
+class MTRNNConfig:
+    """Table II: fast context Cf (30 nodes, tau 5), slow context Cs (7 nodes, tau 32)."""
+
+    cf_size: int = 30
+    cs_size: int = 7
+    tau_cf: float = 5.0
+    tau_cs: float = 32.0
+    bias: bool = True
+
+
+@dataclass
+class FeedbackConfig:
+    """Eq. 10 feedback rate alpha per modality (paper: 0.8 motor, 0.6 the others); image = both views."""
+
+    motor: float = 0.8
+    torque: float = 0.6
+    tactile: float = 0.6
+    image: float = 0.6
+
+
+@dataclass
+class ModelConfig:
+    cae: CAEConfig = field(default_factory=CAEConfig)
+    mtrnn: MTRNNConfig = field(default_factory=MTRNNConfig)
+    feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
+    #: Sensor-modality attention (Eqs. 2-4); False is the ``no_attention`` ablation (A == fixed_attention).
+    attention: bool = True
+    #: With ``attention: false``, the constant value of A on every IO dimension: 1.0 is the paper's
+    #: ablation; 0.504 (about sigmoid(1/68), the mean of Eq. 4's A over 68 IO dims) keeps the gate's scale
+    #: and removes only its modulation (``const_attention_high_cpu``). Must be 1.0 with attention on.
+    fixed_attention: float = 1.0
+    #: IO modalities present (subset of MODALITY_ORDER; T[t] always follows MODALITY_ORDER).
+    modalities: list[str] = field(default_factory=lambda: list(MODALITY_ORDER))
+    #: "image": the policy runs the CAE encoders on ("observation","image",view); "feature": it reads
+    #: precomputed ("observation","feature",view).
+    image_input: str = "image"
+    #: Deployment only (``load_policy_checkpoint`` / ``make_policy(..., inference=True)``; never training,
+    #: checkpoints stay fp32): format of the big weight matrices of the deployed policy (the CAE encoder
+    #: FC layers). "int8" = weight-only int8 per output channel (4x fewer bytes; policy step ~4x faster
+    #: at batch 1, feature error ~1e-3, see tests/test_modules_quant.py); "bf16"; "fp32" = unchanged.
+    inference_weights: str = "int8"
+    #: Only nn.Linear layers with at least this many weights are compressed (the 8,192 x 1,000 FC layers;
+    #: the 1,000 x MID FC and the MTRNN matrices are tiny and stay fp32).
+    inference_min_numel: int = 65536
+
+
+def _fail(key: str, expected: str, got: Any) -> None:
+    raise ConfigError(f"{key}: expected {expected}, got {got!r}")
+
+
+def _get(cfg: Any, name: str) -> Any:
+    return cfg[name] if isinstance(cfg, Mapping) else getattr(cfg, name)
+
+
+def validate(cfg: Any, prefix: str = "model") -> Any:
+    """Check a :class:`ModelConfig` (or an equivalent mapping / OmegaConf node); return it unchanged.
+
+    Raises ``ConfigError("model.feedback.motor: expected a value in [0, 1], got 1.5")`` and the like.
+    """
+    fb = _get(cfg, "feedback")
+    for name in ("motor", "torque", "tactile", "image"):
+        v = _get(fb, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) <= 1.0:
+            _fail(f"{prefix}.feedback.{name}", "a value in [0, 1]", v)
+    m = _get(cfg, "mtrnn")
+    for name in ("cf_size", "cs_size"):
+        v = _get(m, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            _fail(f"{prefix}.mtrnn.{name}", "a positive integer", v)
+    for name in ("tau_cf", "tau_cs"):
+        v = _get(m, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v) >= 1.0:
+            _fail(f"{prefix}.mtrnn.{name}", "a time constant >= 1", v)
+    c = _get(cfg, "cae")
+    for name in ("image_size", "kernel", "stride", "fc_hidden", "mid_whole", "mid_trimmed"):
+        v = _get(c, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            _fail(f"{prefix}.cae.{name}", "a positive integer", v)
+    if _get(c, "stride") != 2:
+        _fail(f"{prefix}.cae.stride", "2 (Table I: stride-2 convolutions)", _get(c, "stride"))
+    ch = list(_get(c, "channels"))
+    if not ch or any(isinstance(v, bool) or not isinstance(v, int) or v <= 0 for v in ch):
+        _fail(f"{prefix}.cae.channels", "a non-empty list of positive integers", ch)
+    size = _get(c, "image_size")
+    if size % (2 ** len(ch)) != 0:
+        _fail(f"{prefix}.cae.image_size", f"a multiple of {2 ** len(ch)} ({len(ch)} stride-2 layers)", size)
+    if _get(c, "output_activation") not in CAE_OUTPUT_ACTIVATIONS:
+        _fail(f"{prefix}.cae.output_activation", f"one of {CAE_OUTPUT_ACTIVATIONS}", _get(c, "output_activation"))
+    if _get(c, "latent_norm") not in CAE_LATENT_NORMS:
+        _fail(f"{prefix}.cae.latent_norm", f"one of {CAE_LATENT_NORMS}", _get(c, "latent_norm"))
+    mods = list(_get(cfg, "modalities"))
+    if not mods:
+        _fail(f"{prefix}.modalities", f"a non-empty subset of {MODALITY_ORDER}", mods)
+    for mod in mods:
+        if mod not in MODALITY_ORDER:
+            _fail(f"{prefix}.modalities", f"names from {MODALITY_ORDER}", mod)
+    if len(set(mods)) != len(mods):
+        _fail(f"{prefix}.modalities", "no duplicates", mods)
+    if "motor" not in mods:
+        _fail(f"{prefix}.modalities", "a list containing 'motor' (the action is the predicted motor angles)", mods)
+    if not isinstance(_get(cfg, "attention"), bool):
+        _fail(f"{prefix}.attention", "a boolean", _get(cfg, "attention"))
+    v = _get(cfg, "fixed_attention")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < float(v) <= 1.0:
+        _fail(f"{prefix}.fixed_attention", "a number in (0, 1]", v)
+    if _get(cfg, "attention") and float(v) != 1.0:
+        _fail(f"{prefix}.fixed_attention", "1.0 with attention on (it is the constant A of attention: false)", v)
+    if _get(cfg, "image_input") not in IMAGE_INPUTS:
+        _fail(f"{prefix}.image_input", f"one of {IMAGE_INPUTS}", _get(cfg, "image_input"))
+    if _get(cfg, "inference_weights") not in INFERENCE_WEIGHTS:
+        _fail(f"{prefix}.inference_weights", f"one of {INFERENCE_WEIGHTS}", _get(cfg, "inference_weights"))
+    v = _get(cfg, "inference_min_numel")
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        _fail(f"{prefix}.inference_min_numel", "an integer >= 0", v)
+    return cfg
+
+
+def _from_mapping(cls, data: Mapping, prefix: str):
+    kwargs = {}
+    known = {f.name: f for f in fields(cls)}
+    for k, v in data.items():
+        if k not in known:
+            _fail(f"{prefix}.{k}", f"one of the keys {sorted(known)}", k)
+        sub = _SUB.get((cls, k))
+        kwargs[k] = _from_mapping(sub, v, f"{prefix}.{k}") if sub is not None and isinstance(v, Mapping) else v
+        if isinstance(kwargs[k], tuple):
+            kwargs[k] = list(kwargs[k])
+    return cls(**kwargs)
+
+
+_SUB = {(ModelConfig, "cae"): CAEConfig, (ModelConfig, "mtrnn"): MTRNNConfig, (ModelConfig, "feedback"): FeedbackConfig}
+
+
+def model_config_from_dict(data: Any) -> ModelConfig:
+    """Build a validated :class:`ModelConfig` from a plain dict / OmegaConf node / ModelConfig.
+
+    Used to rebuild the model from a checkpoint's ``"config"`` entry.
+    """
+    if isinstance(data, ModelConfig):
+        return validate(data)
+    if is_dataclass(data):
+        from dataclasses import asdict
+
+        data = asdict(data)
+    else:
+        try:  # OmegaConf nodes -> plain containers
+            from omegaconf import DictConfig, OmegaConf
+
+            if isinstance(data, DictConfig):
+                data = OmegaConf.to_container(data, resolve=True)
+        except ImportError:  # pragma: no cover
+            pass
+    if not isinstance(data, Mapping):
+        _fail("model", "a mapping", type(data).__name__)
+    return validate(_from_mapping(ModelConfig, data, "model"))

@@ -1,0 +1,106 @@
+"""The IO vector T[t] of the MTRNN (Eq. 5) and its per-modality layout.
+
+T[t] = [x_ImgFeature[t], x_Tor[t], x_Tac[t], x_Mot[t]] -- the enabled modalities of
+:data:`~egg_agent.policy.config.MODALITY_ORDER` concatenated in that order (68 dims with everything:
+20 whole-image + 30 trimmed-image CAE features, 7 torques, 4 tactile, 7 motor angles).
+
+Tensordict sources of each block (:data:`IO_SOURCE_KEYS`): image features at
+``("observation", "feature", view)`` (CAE sigmoid outputs, already in [0, 1]); sensors at
+``("normalized", modality)``, written by :class:`~egg_agent.policy.model.NormalizeSensors`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+
+from egg_agent.policy.config import IMAGE_VIEWS, MODALITY_ORDER, SENSOR_DIMS, ModelConfig
+
+Layout = list[tuple[str, int, int]]
+
+#: Where :func:`assemble_io` reads each modality from.
+IO_SOURCE_KEYS = {
+    "image_whole": ("observation", "feature", "whole"),
+    "image_trimmed": ("observation", "feature", "trimmed"),
+    "torque": ("normalized", "torque"),
+    "tactile": ("normalized", "tactile"),
+    "motor": ("normalized", "motor"),
+}
+#: Key of the assembled T[t] (input of the MTRNN module).
+IO_KEY = ("mtrnn", "input")
+
+
+def modality_dim(cfg: ModelConfig, modality: str) -> int:
+    if modality == "image_whole":
+        return int(cfg.cae.mid_whole)
+    if modality == "image_trimmed":
+        return int(cfg.cae.mid_trimmed)
+    return SENSOR_DIMS[modality]
+
+
+def io_layout(cfg: ModelConfig) -> Layout:
+    """``[(modality, start, stop), ...]`` of T[t] for the enabled modalities, in MODALITY_ORDER."""
+    out, start = [], 0
+    for mod in MODALITY_ORDER:
+        if mod in cfg.modalities:
+            d = modality_dim(cfg, mod)
+            out.append((mod, start, start + d))
+            start += d
+    return out
+
+
+def io_dim(layout: Layout) -> int:
+    return layout[-1][2] if layout else 0
+
+
+def modality_group(modality: str) -> str:
+    """Loss/report group: both image views are reported together as "image"."""
+    return "image" if modality in IMAGE_VIEWS else modality
+
+
+def feedback_vector(layout: Layout, feedback) -> torch.Tensor:
+    """Eq. 10 feedback rate alpha per IO dimension, from a FeedbackConfig (motor/torque/tactile/image)."""
+    parts = [torch.full((stop - start,), float(getattr(feedback, modality_group(m)))) for m, start, stop in layout]
+    return torch.cat(parts)
+
+
+def assemble_io(td, layout: Layout, sources: Mapping[str, tuple] | None = None) -> torch.Tensor:
+    """T[t] (Eq. 5): concatenate the modality blocks of ``td`` (any batch shape) in layout order."""
+    sources = IO_SOURCE_KEYS if sources is None else sources
+    parts = []
+    for m, a, b in layout:
+        x = td.get(sources[m])
+        if x.shape[-1] != b - a:
+            raise ValueError(f"{sources[m]}: expected a last dim of {b - a} for modality {m!r}, got {tuple(x.shape)}")
+        parts.append(x.to(torch.float32))
+    return torch.cat(parts, -1)
+
+
+def modality_means(per_dim_sse: torch.Tensor, n_steps, layout: Layout) -> dict[str, torch.Tensor]:
+    """Per-dimension sums of squared errors [D] over ``n_steps`` valid steps -> mean squared errors
+    ``{"total", <modality>..., "image"?}`` (the "image" group is both views together)."""
+    n = torch.as_tensor(n_steps, dtype=per_dim_sse.dtype, device=per_dim_sse.device).clamp_min(1.0)
+    out = {"total": per_dim_sse.sum() / (n * per_dim_sse.shape[-1])}
+    groups: dict[str, list] = {}
+    for m, a, b in layout:
+        s = per_dim_sse[a:b].sum()
+        out[m] = s / (n * (b - a))
+        g = groups.setdefault(modality_group(m), [0.0, 0])
+        g[0], g[1] = g[0] + s, g[1] + (b - a)
+    for g, (s, d) in groups.items():
+        if g not in out:
+            out[g] = s / (n * d)
+    return out
+
+
+def masked_modality_mse(pred: torch.Tensor, target: torch.Tensor, valid: torch.Tensor, layout: Layout) -> dict[str, torch.Tensor]:
+    """Mean squared error over the valid steps, in total and per modality / group.
+
+    ``pred``/``target`` are [..., D]; ``valid`` is a bool [...] mask. Returns ``{"total": ...,
+    <modality>: ..., "image": ...}`` (see :func:`modality_means`); each entry is the mean over its valid
+    elements (0 when nothing is valid).
+    """
+    diff = (pred - target) * valid.to(pred.dtype).unsqueeze(-1)
+    per_dim = diff.pow(2).reshape(-1, diff.shape[-1]).sum(0)
+    return modality_means(per_dim, valid.sum(), layout)

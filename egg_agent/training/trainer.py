@@ -1,0 +1,483 @@
+"""Training (``python -m egg_agent train``): CAEs, then features, then the MTRNN policy (stages from ``train.stages``).
+
+Reads top to bottom like one of TorchRL's sota-implementations:
+
+1. open the training data (``data.paths``: sim demo datasets and/or real robot logs, one format);
+2. fit the paper's min-max normalisation on it (or take it from the checkpoint being resumed);
+3. ``cae``: train one CAE per image view on MSE reconstruction (Eq. 1) with Adam; PNG grid;
+4. ``features``: encode every frame once with the trained encoders (stored in the run's data cache);
+5. ``mtrnn``: BPTT over whole episodes (padding masked) or slices, Eq. 11, Adam;
+6. the next-step prediction error (feedback rates as configured) of the model and of the "hold" and
+   "linear" predictors on the training data (``summary.json`` -> ``next_step_mse``), and with
+   ``data.eval_dirs`` on the held-out logs too (also ``eval_mse``).
+
+Checkpoints (``<run dir>/checkpoints/last.pt`` every ``train.checkpoint_every`` epochs -- in the CAE
+stage every ``train.cae_checkpoint_every`` if set --, ``final.pt`` at the end) hold the model, the
+optimiser, RNG states, the normaliser and the resolved config;
+``train.resume=<run dir>`` continues from the last one and reaches the same losses as a run that was
+never stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+from egg_agent.config import to_container
+from egg_agent.data import EggDataset, dataset_from_config
+from egg_agent.data.normalize import Normalizer
+from egg_agent.errors import ConfigError, DataError
+from egg_agent.logs import make_logger, note, progress
+from egg_agent.policy.cae import to_unit_float
+from egg_agent.policy.config import IMAGE_VIEWS, model_config_from_dict
+from egg_agent.policy.io import IO_KEY, io_layout, masked_modality_mse
+from egg_agent.policy.loss import mtrnn_loss, mtrnn_predict
+from egg_agent.policy.model import EggModel, build_model, checkpoint_model_config, make_io_module
+from egg_agent.training import checkpoint as ckpt_io
+
+SENSOR_MODALITIES = ("torque", "tactile", "motor")
+
+
+# --------------------------------------------------------------------------------------------------
+# factories
+
+
+def seed_everything(seed: int) -> torch.Generator:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+    return torch.Generator().manual_seed(seed)
+
+
+def make_model_config(cfg: DictConfig, ds: EggDataset):
+    """The model config with the modalities the data provides (a configured modality the data lacks is
+    dropped with a note; the IO layout follows)."""
+    model_cfg = model_config_from_dict(cfg.model)
+    present = ds.modalities
+    dropped = [m for m in model_cfg.modalities if m not in present]
+    if dropped:
+        note(f"note: the training data has no {', '.join(dropped)}: the model is built without them")
+    model_cfg.modalities = [m for m in model_cfg.modalities if m in present]
+    if "motor" not in model_cfg.modalities:
+        raise DataError(f"{ds.root}: the data has no joint angles (motor), which the policy predicts")
+    info = ds.modality_info
+    for m in model_cfg.modalities:
+        if m in IMAGE_VIEWS and not info[m].get("images") and info[m].get("dim") is not None:
+            want = model_cfg.cae.mid_whole if m == "image_whole" else model_cfg.cae.mid_trimmed
+            if info[m]["dim"] != want:
+                raise DataError(f"{ds.root}: precomputed {IMAGE_VIEWS[m]} features have {info[m]['dim']} dims, "
+                                f"model.cae.mid_{IMAGE_VIEWS[m]} is {want}")
+    return model_cfg
+
+
+def open_data(cfg: DictConfig, which: str, run_dir: Path) -> EggDataset:
+    """Build/open a dataset from ``data.paths`` (``which="train"``) or ``data.eval_dirs`` ("eval"); derived
+    data (CAE features, normaliser) of this run goes to the run dir, so parallel runs never share it."""
+    data = cfg.data
+    if which == "train" and not cfg.data.paths:
+        data = cfg.data.copy()
+        data.paths = [str(demo_dataset(cfg))]
+    built = dataset_from_config(data, which)
+    ds = EggDataset(built.root, cache_dir=run_dir / "data_cache" / which)
+    for n in ds.notes:
+        note(f"note: {n}")
+    return ds
+
+
+def demo_dataset(cfg: DictConfig) -> Path:
+    """The sim demo set for ``data.paths: []``: the ``collect`` command's work for the run's ``collect`` and
+    ``env`` config with ``data.demo_seed``, in ``outputs/datasets/demos-<hash>``. Collected once and shared:
+    concurrent runs (a multirun) wait on a file lock, later runs reuse it, an interrupted one resumes."""
+    import fcntl
+    import hashlib
+
+    from egg_agent.rollout.collect import collect_dataset
+
+    sub = cfg.copy()
+    sub.seed = int(cfg.data.demo_seed)
+    key_cfg = {k: v for k, v in to_container(sub.collect).items() if k not in ("progress", "workers", "out", "frames_per_worker")}
+    key = hashlib.sha1(json.dumps({"collect": key_cfg, "env": to_container(sub.env), "seed": sub.seed},
+                                  sort_keys=True).encode()).hexdigest()[:12]
+    out = (Path.cwd() / "outputs" / "datasets" / f"demos-{key}").resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out.parent / f".demos-{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        note(f"demo set: {out} (data.paths is empty: collecting the `collect` config's demos where missing)")
+        s = collect_dataset(sub, out)
+        note(f"demo set: {s['episodes']} episodes, expert success rate {s['success_rate']:.0%}")
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# the training state, checkpointed
+
+
+def cae_batches(n: int, batch_size: int) -> list[tuple[int, int]]:
+    """``[(start, stop), ...]`` covering ``range(n)`` in batches of ``batch_size``; a last batch of a single
+    frame is merged into the one before (the CAE's latent batch norm cannot train on one sample)."""
+    bounds = [(i, min(i + batch_size, n)) for i in range(0, n, batch_size)]
+    if len(bounds) > 1 and bounds[-1][1] - bounds[-1][0] == 1:
+        bounds[-2:] = [(bounds[-2][0], n)]
+    return bounds
+
+
+class Trainer:
+    def __init__(self, cfg: DictConfig, run_dir: Path, ds: EggDataset, model: EggModel, model_cfg,
+                 norm: Normalizer, generator: torch.Generator, resume: dict | None):
+        self.cfg, self.run_dir, self.ds, self.model, self.model_cfg = cfg, run_dir, ds, model, model_cfg
+        self.norm, self.gen = norm, generator
+        self.logger = make_logger(cfg.train.logger, run_dir, cfg.name)
+        self.done: list[str] = list(resume["done_stages"]) if resume else []
+        self.history: dict = json.loads(resume["history"]) if resume else {}
+        self.epochs: dict = json.loads(resume["epochs"]) if resume else {}
+        self.resume = resume
+        full = to_container(cfg)
+        full["model"] = asdict(model_cfg)  # the model as built (modalities the data provides)
+        self.config_json = json.dumps(full)
+
+    def _resume_point(self, stage: str):
+        """(first epoch, optimiser state) for ``stage`` when resuming into it, else (0, None)."""
+        r = self.resume
+        if r is None or r["stage"] != stage or stage in self.done:
+            return 0, None
+        ckpt_io.set_rng_state(r["rng"], self.gen)
+        return int(r["epoch"]), r["optim"]
+
+    def save(self, stage: str, epoch: int, optim_state: dict, final: bool = False) -> Path:
+        path = self.run_dir / "checkpoints" / ("final.pt" if final else "last.pt")
+        return ckpt_io.save(
+            path, stage=stage, epoch=int(epoch), done_stages=list(self.done), model=self.model.state_dict(),
+            optim=optim_state, rng=ckpt_io.rng_state(self.gen), normalizer=self.norm.state_dict(),
+            config=self.config_json, history=json.dumps(self.history), epochs=json.dumps(self.epochs),
+        )
+
+    def log(self, stage: str, epoch: int, metrics: dict) -> None:
+        h = self.history.setdefault(stage, {})
+        for k, v in metrics.items():
+            h.setdefault(k, []).append(float(v))
+            self.logger.log_scalar(f"{stage}/{k}", float(v), step=epoch)
+
+    # -- stage: cae -------------------------------------------------------------------------------
+    def image_views(self) -> list[str]:
+        """Views the model uses whose images are in the data (a view with only precomputed features has
+        no CAE to train)."""
+        info = self.ds.modality_info
+        return [IMAGE_VIEWS[m] for m in self.model_cfg.modalities if m in IMAGE_VIEWS and info[m].get("images")]
+
+    def frames(self, view: str) -> torch.Tensor:
+        key = ("observation", "image", view)
+        return torch.cat([self.ds.load_episode(i, with_features=False).get(key).contiguous()
+                          for i in range(len(self.ds))])
+
+    def stage_cae(self) -> None:
+        t = self.cfg.train
+        views = self.image_views()
+        if not views:
+            note("note: stage cae skipped: the data has no images (the model uses precomputed features)")
+            return
+        frames = {v: self.frames(v) for v in views}
+        per_epoch = {v: -(-X.shape[0] // t.cae_frame_stride) for v, X in frames.items()}  # 1/k of the frames
+        n_epoch = min(per_epoch.values())
+        if n_epoch < 2 and self.model_cfg.cae.latent_norm == "batch":
+            raise ConfigError(f"train.cae_frame_stride: {t.cae_frame_stride} leaves {n_epoch} frame per CAE epoch; "
+                              "the latent batch norm (model.cae.latent_norm=batch) needs at least 2")
+        opts = {v: torch.optim.Adam(self.model.caes[v].parameters(), lr=t.cae_lr) for v in views}
+        start, optim_state = self._resume_point("cae")
+        if optim_state:
+            for v in views:
+                opts[v].load_state_dict(optim_state[v])
+        log_every = t.log_every if t.cae_log_every is None else t.cae_log_every
+        checkpoint_every = t.checkpoint_every if t.cae_checkpoint_every is None else t.cae_checkpoint_every
+        bar = progress(t.cae_epochs - start, "cae", t.progress)
+        for epoch in range(start, t.cae_epochs):
+            metrics = {}
+            for v in views:
+                cae, X = self.model.caes[v].train(), frames[v]
+                perm = torch.randperm(X.shape[0], generator=self.gen)
+                perm = perm[:per_epoch[v]]  # this epoch's 1/k of the frames
+                total = 0.0
+                for i, j in cae_batches(perm.shape[0], t.cae_batch_size):
+                    x = to_unit_float(X[perm[i:j]])
+                    recon, _ = cae(x)
+                    loss = torch.nn.functional.mse_loss(recon, x)  # Eq. 1 (mean instead of sum)
+                    opts[v].zero_grad(set_to_none=True)
+                    loss.backward()
+                    opts[v].step()
+                    total += float(loss.detach()) * x.shape[0]
+                metrics[v] = total / perm.shape[0]
+            self.epochs["cae"] = epoch + 1
+            if (epoch + 1) % log_every == 0 or epoch + 1 == t.cae_epochs:
+                self.log("cae", epoch + 1, metrics)
+            bar.update(1)
+            bar.set_postfix({k: f"{x:.4f}" for k, x in metrics.items()})
+            if (epoch + 1) % checkpoint_every == 0 and epoch + 1 < t.cae_epochs:
+                self.save("cae", epoch + 1, {v: o.state_dict() for v, o in opts.items()})
+        bar.close()
+        for v in views:
+            write_reconstruction_grid(self.model.caes[v], frames[v], t.grid_images, self.run_dir / f"cae_{v}.png")
+        self.done.append("cae")
+        self.save("features", 0, {})
+
+    # -- stage: features --------------------------------------------------------------------------
+    def stage_features(self) -> None:
+        self.encode_features(self.ds)
+        if "features" not in self.done:
+            self.done.append("features")
+            self.save("mtrnn", 0, {})
+
+    # -- stage: mtrnn -----------------------------------------------------------------------------
+    def io_sequences(self, ds: EggDataset) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Whole episodes: T [B, Tmax, D] (normalised, Eq. 5: the inputs), the targets [B, Tmax, D] (T, with
+        the motor part of step t+1 the command of step t when ``train.motor_target="action"``) and the
+        valid-step mask [B, Tmax]."""
+        views = [IMAGE_VIEWS[m] for m in self.model_cfg.modalities if m in IMAGE_VIEWS]
+        keys = [("observation", "joint_angle")]
+        keys += [k for m, k in (("torque", ("observation", "joint_torque")), ("tactile", ("observation", "tactile")))
+                 if m in self.model_cfg.modalities]
+        keys += [("observation", "feature", v) for v in views]
+        by_action = self.cfg.train.motor_target == "action" and "motor" in self.model_cfg.modalities
+        if by_action and not ds.has_key("action"):
+            raise DataError(f"{ds.root}: train.motor_target=action needs the 'action' of every step (the data have "
+                            "none: use train.motor_target=joint_angle)")
+        td, mask = ds.padded_episodes(keys=keys + (["action"] if by_action else []))
+        io = make_io_module(self.model_cfg, self.norm, self.model, image_input="feature")
+        with torch.no_grad():
+            T = io(td.clone()).get(IO_KEY).contiguous()
+            target = T
+            if by_action:
+                cmd = td.clone().set(("observation", "joint_angle"), td.get("action"))
+                (_, a, b), = [m for m in io_layout(self.model_cfg) if m[0] == "motor"]
+                target = T.clone()
+                target[:, 1:, a:b] = io(cmd).get(IO_KEY)[:, :-1, a:b]
+        return T, target, mask
+
+    def stage_mtrnn(self) -> None:
+        t, d = self.cfg.train, self.cfg.data
+        if self.image_views() and "features" not in self.done:
+            raise ConfigError("train.stages: the mtrnn stage needs image features: add 'features' (and 'cae')")
+        T, target, mask = self.io_sequences(self.ds)
+        D = T.shape[-1]
+        opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
+        start, optim_state = self._resume_point("mtrnn")
+        if optim_state:
+            opt.load_state_dict(optim_state["mtrnn"])
+        impl = "fast" if t.fused else "plain"
+        batch = min(int(d.batch_episodes), T.shape[0]) if d.slice_len == 0 else int(d.batch_episodes)
+        bar = progress(t.mtrnn_epochs - start, "mtrnn", t.progress)
+        self.model.mtrnn.train()
+        both_seq = torch.cat([T, target], -1)  # inputs and targets sliced together into minibatches
+        for epoch in range(start, t.mtrnn_epochs):
+            sums, n = {}, 0
+            for both, mb in self.batches(both_seq, mask, batch):
+                xb, tb = both[..., :D], both[..., D:]
+                if t.input_noise > 0:  # inputs only: the targets stay clean
+                    xb = xb + t.input_noise * torch.randn(xb.shape, generator=self.gen)
+                loss, per = mtrnn_loss(self.model.mtrnn, tb, mb, impl=impl, inputs=xb)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                if t.grad_clip > 0:
+                    torch.nn.utils.clip_grad_norm_(self.model.mtrnn.parameters(), t.grad_clip)
+                opt.step()
+                w = int(mb.sum())
+                for k, v in per.items():
+                    sums[k] = sums.get(k, 0.0) + float(v) * w
+                n += w
+            metrics = {k: v / max(n, 1) for k, v in sums.items()}
+            if not np.isfinite(metrics["total"]):
+                raise DataError(f"mtrnn: the loss became non-finite at epoch {epoch + 1} (lower train.lr?)")
+            self.epochs["mtrnn"] = epoch + 1
+            if (epoch + 1) % t.log_every == 0 or epoch + 1 == t.mtrnn_epochs:
+                self.log("mtrnn", epoch + 1, metrics)
+            bar.update(1)
+            bar.set_postfix(loss=f"{metrics['total']:.5f}")
+            if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < t.mtrnn_epochs:
+                self.save("mtrnn", epoch + 1, {"mtrnn": opt.state_dict()})
+        bar.close()
+        self.done.append("mtrnn")
+
+    def batches(self, T: torch.Tensor, mask: torch.Tensor, batch: int):
+        """Minibatches of one epoch: whole episodes (``data.slice_len == 0``), or random slices of
+        ``data.slice_len`` steps (as many as cover the data once); the order comes from the run's generator."""
+        L = int(self.cfg.data.slice_len)
+        B = T.shape[0]
+        if L == 0:
+            perm = torch.randperm(B, generator=self.gen) if batch < B else torch.arange(B)
+            for i in range(0, B, batch):
+                idx = perm[i:i + batch]
+                yield T[idx], mask[idx]
+            return
+        lengths = mask.sum(1)
+        n_slices = max(1, int(lengths.sum()) // L)
+        ep = torch.multinomial(lengths.float(), n_slices, replacement=True, generator=self.gen)
+        starts = (torch.rand(n_slices, generator=self.gen) * (lengths[ep] - 1).clamp_min(1)).long()
+        for i in range(0, n_slices, batch):
+            e, s = ep[i:i + batch], starts[i:i + batch]
+            idx = (s[:, None] + torch.arange(L)[None]).clamp_max(T.shape[1] - 1)
+            xb = T[e[:, None], idx]
+            mb = mask[e[:, None], idx] & (s[:, None] + torch.arange(L)[None] < T.shape[1])
+            yield xb, mb
+
+    # -- next-step error of the model and of two trivial predictors --------------------------------
+    @torch.no_grad()
+    def next_step_mse(self, ds: EggDataset) -> dict:
+        """Eq. 11's next-step error on ``ds`` (normalised units, clean inputs, eval mode), for the model and
+        for two predictors that know nothing: "hold" (T[t+1] = T[t], no motion) and "linear" (T[t+1] =
+        2 T[t] - T[t-1], the last step repeated; hold at t = 0). All three are scored against the same
+        targets on the same steps, so a model that does not beat them has learnt no more than continuity.
+        Returns ``{"model" | "hold" | "linear": {"total", "motor", "torque", "tactile", "image"}}`` (None for a
+        modality the model does not use)."""
+        T, target, mask = self.io_sequences(ds)
+        self.model.mtrnn.eval()
+        preds = {
+            "model": mtrnn_predict(self.model.mtrnn, T, impl="fast" if self.cfg.train.fused else "plain"),
+            "hold": T,
+            "linear": torch.cat([T[:, :1], 2 * T[:, 1:] - T[:, :-1]], 1),
+        }
+        valid = mask[:, 1:] & mask[:, :-1]
+        out = {}
+        for name, y in preds.items():
+            per = masked_modality_mse(y[:, :-1], target[:, 1:], valid, io_layout(self.model_cfg))
+            out[name] = {k: (float(per[k]) if k in per else None) for k in ("total", "motor", "torque", "tactile", "image")}
+        return out
+
+    def held_out(self, run_dir: Path) -> EggDataset:
+        """The ``data.eval_dirs`` data, with the image features of the trained CAEs."""
+        ds = open_data(self.cfg, "eval", run_dir)
+        info = ds.modality_info
+        missing = [m for m in self.model_cfg.modalities if m not in info]
+        if missing:
+            raise DataError(f"data.eval_dirs: the held-out data lack {missing}, which the model uses")
+        self.encode_features(ds)
+        return ds
+
+    @torch.no_grad()
+    def encode_features(self, ds: EggDataset, chunk: int = 256) -> None:
+        """Encode every frame of ``ds`` once with the trained CAE encoders (views the model uses and ``ds``
+        has images of) and store the features in ``ds``'s cache (the run's own)."""
+        views = [v for v in self.image_views() if ds.modality_info[f"image_{v}"].get("images")]
+        for v in views:
+            cae = self.model.caes[v].eval()
+            feats = []
+            for i in range(len(ds)):
+                x = ds.load_episode(i, with_features=False).get(("observation", "image", v))
+                feats.append(torch.cat([cae.encode(to_unit_float(x[j:j + chunk])) for j in range(0, x.shape[0], chunk)]))
+            ds.add_features(v, feats)
+
+
+def load_trained_caes(trainer: Trainer, source: str) -> str:
+    """``train.cae_from``: put the CAEs of a finished run into ``trainer``'s model and mark its ``cae``
+    stage done (its CAE loss history and epoch count come along, so the run's summary tells them).
+    Returns the checkpoint file read."""
+    src = ckpt_io.load(source)
+    if "cae" not in src["done_stages"]:
+        raise ConfigError(f"train.cae_from: {src['path']} has not finished its cae stage "
+                          f"(done: {list(src['done_stages']) or 'none'})")
+    theirs = asdict(checkpoint_model_config(src).cae)
+    ours = asdict(trainer.model_cfg.cae)
+    diff = sorted(k for k in ours if ours[k] != theirs[k])  # the same dataclass: the same keys
+    if diff:
+        raise ConfigError(f"train.cae_from: {src['path']} was trained with other model.cae settings ("
+                          + ", ".join(f"{k}: {theirs[k]} there, {ours[k]} here" for k in diff) + ")")
+    state = {k[len("caes."):]: v for k, v in src["model"].items() if k.startswith("caes.")}
+    try:
+        trainer.model.caes.load_state_dict(state)
+    except RuntimeError as err:
+        raise ConfigError(f"train.cae_from: the CAEs of {src['path']} do not fit this model "
+                          f"({str(err).splitlines()[0]})") from None
+    trainer.done.append("cae")
+    trainer.epochs["cae"] = int(json.loads(src["epochs"]).get("cae", 0))
+    history = json.loads(src["history"])
+    if "cae" in history:
+        trainer.history["cae"] = history["cae"]
+    note(f"CAEs from {src['path']} ({trainer.epochs['cae']} epochs): stage cae skipped")
+    return str(src["path"])
+
+
+def write_reconstruction_grid(cae, frames: torch.Tensor, n: int, path: Path) -> None:
+    """A PNG: ``n`` input frames (top row) above their CAE reconstructions (bottom row)."""
+    import cv2
+
+    from egg_agent.atomic import atomic_path
+
+    idx = torch.linspace(0, frames.shape[0] - 1, min(n, frames.shape[0])).long()
+    with torch.no_grad():
+        x = to_unit_float(frames[idx])
+        recon, _ = cae.eval()(x)
+    top = torch.cat(list(x), -1)
+    bottom = torch.cat(list(recon.clamp(0, 1)), -1)
+    img = (torch.cat([top, bottom], -2).permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    with atomic_path(path, suffix=".png") as tmp:
+        if not cv2.imwrite(str(tmp), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+            raise OSError(f"{path}: could not write the PNG")
+
+
+# --------------------------------------------------------------------------------------------------
+
+
+def train(cfg: DictConfig, run_dir: Path) -> dict:
+    """The ``train`` command's work (module docstring); returns the summary."""
+    t = cfg.train
+    resume = ckpt_io.load(t.resume) if t.resume else None
+    gen = seed_everything(int(cfg.seed))
+    t0 = time.time()
+
+    ds = open_data(cfg, "train", run_dir)
+    model_cfg = make_model_config(cfg, ds)
+    norm = Normalizer.from_state_dict(resume["normalizer"]) if resume else ds.fit_normalizer(cfg.data.norm)
+    model = build_model(model_cfg)
+    if resume:
+        try:
+            model.load_state_dict(resume["model"])
+        except RuntimeError as err:
+            raise ConfigError(f"train.resume: the checkpoint {resume['path']} does not match this model "
+                              f"({str(err).splitlines()[0]})") from None
+        note(f"resuming from {resume['path']} (stage {resume['stage']}, epoch {resume['epoch']})")
+
+    trainer = Trainer(cfg, run_dir, ds, model, model_cfg, norm, gen, resume)
+    cae_from = None
+    if t.cae_from and resume:
+        note("note: train.cae_from is ignored when resuming (the checkpoint holds the CAEs)")
+    elif t.cae_from:
+        cae_from = load_trained_caes(trainer, t.cae_from)
+    stages = [s for s in ("cae", "features", "mtrnn") if s in t.stages]
+    default_threads = torch.get_num_threads()
+    for stage in stages:
+        if stage in trainer.done and not (stage == "features" and trainer.image_views()):
+            continue
+        torch.set_num_threads(int(t.threads) if stage == "mtrnn" else int(t.cae_threads) or default_threads)
+        getattr(trainer, f"stage_{stage}")()
+    final = trainer.save("done", 0, {}, final=True)
+    trainer.save("done", 0, {})
+
+    summary = {
+        "name": cfg.name,
+        "seed": int(cfg.seed),
+        "stages": stages,
+        "epochs": {s: int(trainer.epochs.get(s, 0)) for s in ("cae", "mtrnn") if s in stages},
+        "final_loss": {s: {k: v[-1] for k, v in h.items()} for s, h in trainer.history.items()},
+        "checkpoint": str(final),
+        "cae_from": cae_from,  # the checkpoint whose CAEs this run started from (train.cae_from)
+        "modalities": model_cfg.modalities,
+        "io_dim": io_layout(model_cfg)[-1][2],
+        "episodes": len(ds),
+        "steps": ds.num_steps,
+        "dataset": str(ds.root),
+        "notes": ds.notes,
+        "wall_s": round(time.time() - t0, 2),
+    }
+    next_step = {}
+    if "mtrnn" in trainer.done:
+        next_step["train"] = trainer.next_step_mse(ds)
+    if cfg.data.eval_dirs:
+        next_step["eval"] = trainer.next_step_mse(trainer.held_out(run_dir))
+        summary["eval_mse"] = next_step["eval"]["model"]
+    if next_step:
+        summary["next_step_mse"] = next_step
+    return summary

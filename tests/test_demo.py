@@ -1,0 +1,32 @@
+"""``python -m egg_agent demo`` (``make demo``) end to end at a tiny size: collect -> train -> evaluate the
+policy, the expert and random motion on the same seeds -> report, and ``pipeline.json``."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+TINY = ["env=fast", "env.image_size=32", "env.time_limit_steps=40", "collect.trials=1", "collect.ingredients=[plain]",
+        "collect.heats=[190]", "collect.workers=1", "collect.progress=false", "train.cae_epochs=1",
+        "train.mtrnn_epochs=3", "train.progress=false", "eval.ingredients=[plain]", "eval.heats=[190]",
+        "eval.trials=1", "eval.workers=1", "eval.progress=false", "report.figures=false"]
+
+
+def test_demo_runs_the_quickstart_pipeline(cli):
+    r = cli("demo", *TINY)
+    assert r.returncode == 0, r.stderr[-3000:]
+    p = json.loads((r.run_dir / "pipeline.json").read_text())
+    assert p["experiment"] == "quickstart"  # the default experiment of `demo`
+    assert set(p["success_rate"]) == {"policy", "expert", "random"}
+    assert set(p["runs"]) == {"collect", "train", "evaluate", "expert", "random", "report"}
+    for name in ("evaluate", "expert", "random"):
+        s = json.loads((r.run_dir / name / "summary.json").read_text())
+        assert s["episodes"] == 1 and s["by_condition"].keys() == {"plain@190"}
+    seeds = {json.loads((r.run_dir / n / "episodes.jsonl").read_text().splitlines()[0])["seed"]
+             for n in ("evaluate", "expert", "random")}
+    assert seeds == {1_000_000}  # the three on the same test seed
+    assert (r.run_dir / "report" / "index.md").is_file()
+    assert r.summary["success_rate"] == p["success_rate"] and p["wall_s"] > 0
