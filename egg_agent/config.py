@@ -23,17 +23,47 @@ from egg_agent.errors import ConfigError
 from egg_agent.policy.config import ModelConfig
 from envs.config import EnvConfig
 
-STAGES = ("cae", "features", "mtrnn")
+STAGES = ("cae", "features", "mtrnn", "dagger")
 MOTOR_TARGETS = ("action", "joint_angle")
 """Values of ``train.motor_target``."""
 LOGGERS = ("csv", "tensorboard")
+LOSS_WEIGHT_KEYS = ("motor", "torque", "tactile", "image", "image_whole", "image_trimmed")
+
+
+@dataclass
+class SelectConfig:
+    """``train.select``: rollout-based checkpoint selection (robomimic's practice; not in the paper, off by
+    default). Every ``every`` MTRNN (and DAgger) epochs the current policy runs closed loop on validation
+    seeds (``2,000,000 + 1000 * seed + trial``, apart from demo and test seeds), ``trials`` episodes per
+    condition of ``collect.ingredients`` x ``collect.heats``; the best success rate (ties: the fewest raw +
+    burnt + pushed-out particles) is kept as ``checkpoints/best.pt``, which ``evaluate`` then uses."""
+
+    every: int = 0
+    trials: int = 1
+    workers: int = 2
+
+
+@dataclass
+class DaggerConfig:
+    """``train.dagger``: DAgger rounds after the MTRNN stage (Ross et al. 2011; not in the paper, off by
+    default). Each round rolls out the current policy with a shadow scripted expert (executing the
+    expert's command with probability ``beta`` per step), stores every visited state labelled with the
+    expert's command, and trains the MTRNN ``epochs`` more epochs on the demos + every round so far."""
+
+    rounds: int = 0
+    #: beta per round (the last value repeats for later rounds)
+    beta: list[float] = field(default_factory=lambda: [0.5, 0.25, 0.0])
+    #: rollouts per condition (``collect.ingredients`` x ``collect.heats``) per round
+    trials: int = 2
+    epochs: int = 1000
+    workers: int = 2
 
 
 @dataclass
 class TrainConfig:
     """Training stages (paper: CAE 1,500 epochs; MTRNN 20,000 epochs, Adam lr 1e-3)."""
 
-    stages: list[str] = field(default_factory=lambda: list(STAGES))
+    stages: list[str] = field(default_factory=lambda: ["cae", "features", "mtrnn"])
     cae_epochs: int = 1500
     cae_lr: float = 1e-3
     cae_batch_size: int = 32
@@ -51,6 +81,10 @@ class TrainConfig:
     #: prediction is sent as the next command; the sim's position servos lag behind their command, so
     #: a policy trained on measured angles under-drives the arm (its strokes shrink and slow down)
     motor_target: str = "action"
+    #: per-modality weights of Eq. 11's squared errors (not in the paper; {} = all 1): keys motor, torque,
+    #: tactile, image (both views) or image_whole / image_trimmed, values >= 0 (e.g. {image: 0.1}: eipl's
+    #: weighting, so 50 image dims do not outweigh 7 joints)
+    loss_weights: dict[str, float] = field(default_factory=dict)
     #: clip the global gradient norm (0 = off)
     grad_clip: float = 0.0
     #: write a checkpoint every N epochs of a stage (and always at the end of a stage)
@@ -75,6 +109,8 @@ class TrainConfig:
     fused: bool = True
     #: number of CAE reconstruction pairs in the PNG grid
     grid_images: int = 8
+    dagger: DaggerConfig = field(default_factory=DaggerConfig)
+    select: SelectConfig = field(default_factory=SelectConfig)
     progress: bool = True
 
 
@@ -153,6 +189,9 @@ class EvalConfig:
     """
 
     checkpoint: Optional[str] = None
+    #: with a train run dir as ``checkpoint``: "selected" (``checkpoints/best.pt`` where ``train.select``
+    #: chose one, else the final one) or "final"
+    checkpoint_choice: str = "selected"
     ingredients: list[str] = field(default_factory=lambda: ["plain", "seaweed", "corn", "sausage"])
     heats: list[int] = field(default_factory=lambda: [180, 190])
     trials: int = 5
@@ -179,6 +218,9 @@ class EvalConfig:
     demo_dataset: Optional[str] = None
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     feedback: EvalFeedbackConfig = field(default_factory=EvalFeedbackConfig)
+    #: the relabeller's check (DAgger): the policy drives the first N steps, then a scripted expert synced to
+    #: the arm's actual state takes over for the rest of the episode (null: off)
+    takeover_step: Optional[int] = None
 
 
 @dataclass
@@ -191,6 +233,10 @@ class ReportConfig:
     evaluate: bool = True
     #: where the report goes (default: <report run dir>)
     out: Optional[str] = None
+    #: a markdown file with a ``<!-- results:begin -->`` / ``<!-- results:end -->`` block: ``report.path`` is
+    #: then a results folder (``results/``: one folder of evaluate summaries per row) whose table is
+    #: written into that block (egg_agent/analysis/results.py); nothing is evaluated
+    results_md: Optional[str] = None
 
 
 @dataclass
@@ -295,6 +341,18 @@ def validate(cfg: DictConfig) -> None:
     for key in ("lr", "cae_lr"):
         _check(t[key] > 0, f"train.{key}", "a positive number", t[key])
     _check(t.logger in LOGGERS, "train.logger", f"one of {list(LOGGERS)}", t.logger)
+    for k, v in (t.loss_weights or {}).items():
+        _check(k in LOSS_WEIGHT_KEYS, "train.loss_weights", f"keys from {list(LOSS_WEIGHT_KEYS)}", k)
+        _check(v >= 0, f"train.loss_weights.{k}", "a number >= 0", v)
+    dg = t.dagger
+    _check(dg.rounds >= 0, "train.dagger.rounds", "an integer >= 0 (0: off)", dg.rounds)
+    _check(len(dg.beta) >= 1 and all(0.0 <= b <= 1.0 for b in dg.beta), "train.dagger.beta",
+           "a non-empty list of numbers in [0, 1]", list(dg.beta))
+    for key in ("trials", "epochs", "workers"):
+        _check(dg[key] >= 1, f"train.dagger.{key}", "an integer >= 1", dg[key])
+    _check(t.select.every >= 0, "train.select.every", "an integer >= 0 (0: off)", t.select.every)
+    for key in ("trials", "workers"):
+        _check(t.select[key] >= 1, f"train.select.{key}", "an integer >= 1", t.select[key])
     c = cfg.collect
     _check(c.trials >= 1, "collect.trials", "an integer >= 1", c.trials)
     _check(c.workers >= 1, "collect.workers", "an integer >= 1", c.workers)
@@ -309,6 +367,10 @@ def validate(cfg: DictConfig) -> None:
     _check(e.trials >= 1, "eval.trials", "an integer >= 1", e.trials)
     _check(e.safety.max_step_rad >= 0, "eval.safety.max_step_rad", "a number >= 0 (0: no limit)", e.safety.max_step_rad)
     _check(e.workers >= 1, "eval.workers", "an integer >= 1", e.workers)
+    _check(e.checkpoint_choice in ("selected", "final"), "eval.checkpoint_choice", "'selected' or 'final'",
+           e.checkpoint_choice)
+    _check(e.takeover_step is None or e.takeover_step >= 0, "eval.takeover_step", "an integer >= 0 or null",
+           e.takeover_step)
     for k, v in feedback_overrides(e).items():
         _check(0.0 <= v <= 1.0, f"eval.feedback.{k}", "a number in [0, 1] or null (the checkpoint's rate)", v)
     validate_model(cfg.model)

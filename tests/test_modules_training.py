@@ -90,3 +90,24 @@ def test_image_group_in_per_modality():
     _, per = mtrnn_loss(cell, torch.rand(2, 6, 68), None, "fast")
     assert set(per) == {"total", "image_whole", "image_trimmed", "image", "torque", "tactile", "motor"}
     torch.testing.assert_close(per["image"], (per["image_whole"] * 20 + per["image_trimmed"] * 30) / 50)
+
+
+def test_loss_weights_scale_the_modalities_errors():
+    """``train.loss_weights``: all-1 weights give Eq. 11's loss; weight 0 on the images takes their error
+    out of the gradient (the reported errors stay unweighted)."""
+    cell = _cell()
+    torch.manual_seed(1)
+    T = torch.rand(2, 6, cell.io_dim) * 1.6 - 0.8
+    plain, per = mtrnn_loss(cell, T, None, "plain")
+    ones, per1 = mtrnn_loss(cell, T, None, "plain", weights=torch.ones(cell.io_dim))
+    torch.testing.assert_close(ones, plain)
+    w = torch.ones(cell.io_dim)
+    images = [(a, b) for m, a, b in cell.layout if m.startswith("image_")]
+    for a, b in images:
+        w[a:b] = 0.0
+    loss, per0 = mtrnn_loss(cell, T, None, "plain", weights=w)
+    assert torch.equal(per0["total"], per["total"])  # reported unweighted
+    others = sum(per[m] * (b - a) for m, a, b in cell.layout if not m.startswith("image_")) / cell.io_dim
+    torch.testing.assert_close(loss, others)
+    fast, _ = mtrnn_loss(cell, T, None, "fast", weights=w)
+    torch.testing.assert_close(fast, loss)

@@ -361,6 +361,13 @@ def report(cfg: DictConfig, run_dir: Path) -> dict:
     if not root.is_dir():
         raise ConfigError(f"report.path: expected a directory, found {str(root)!r}")
     out_dir = Path(r.out).resolve() if r.out else run_dir
+    if r.results_md:
+        from egg_agent.analysis.results import results_table, write_results_block
+
+        table = results_table(root)
+        write_results_block(Path(r.results_md), table)
+        write_text(out_dir / "results.md", table)
+        return {"source": str(root), "results_md": str(Path(r.results_md).resolve()), "table": table}
     runs = [x for x in find_runs(root) if x["command"] in ("train", "evaluate") and x["dir"] != run_dir]
     if not runs:
         raise ConfigError(f"report.path: no train or evaluate run dirs (with summary.json and .hydra/) under {str(root)!r}")

@@ -38,7 +38,7 @@ def mtrnn_predict(mtrnn, t_seq: torch.Tensor, impl: str = "fast") -> torch.Tenso
 
 
 def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, impl: str = "fast",
-               inputs: torch.Tensor | None = None):
+               inputs: torch.Tensor | None = None, weights: torch.Tensor | None = None):
     """Eq. 11 over a batch of sequences.
 
     Args:
@@ -48,6 +48,9 @@ def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, imp
         impl: "fast" (:mod:`~egg_agent.policy.fast.bptt`) or "plain" (per-step reference).
         inputs: what the model reads as T[t] when it differs from the target ``t_seq`` (e.g. ``t_seq``
             plus training noise, ``train.input_noise``); None = ``t_seq``.
+        weights: per-IO-dimension weights [D] of the squared errors (``train.loss_weights``; eipl weighs
+            image features 0.1 against joints 1.0); the loss is then sum_d w_d SSE_d / (n D). None = Eq. 11
+            (all 1). The reported per-modality errors stay unweighted.
 
     Returns:
         ``(loss, per_modality)``: the differentiable mean squared error over valid elements, and a dict of
@@ -66,7 +69,11 @@ def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, imp
     y = mtrnn_predict(cell, t_seq if inputs is None else inputs, impl)
     per_dim = _NextStepSSE.apply(y, t_seq, valid)
     per = modality_means(per_dim, n_valid, cell.layout)
-    return per["total"], {k: v.detach() for k, v in per.items()}
+    loss = per["total"]
+    if weights is not None:
+        n = torch.as_tensor(n_valid, dtype=per_dim.dtype).clamp_min(1.0)
+        loss = (per_dim * weights.to(per_dim.dtype)).sum() / (n * per_dim.shape[-1])
+    return loss, {k: v.detach() for k, v in per.items()}
 
 
 class _NextStepSSE(torch.autograd.Function):

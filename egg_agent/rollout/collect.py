@@ -67,9 +67,12 @@ def env_overrides_from(cfg_env) -> dict:
     return out
 
 
-def episode_from_steps(steps) -> "torch.Tensor":
-    """The schema's episode TensorDict [T] from the collected steps of one episode."""
+def episode_from_steps(steps, action_key="action"):
+    """The schema's episode TensorDict [T] from the collected steps of one episode; ``action_key``: the
+    entry stored as the ``"action"`` (DAgger: the expert's label ``("actor", "action")``)."""
     out = steps.select(*STEP_KEYS[:-1]).clone()
+    if action_key != "action":
+        out.set("action", steps.get(action_key).clone())
     out.set("expert_phase", steps.get(("actor", "phase")).to(torch.int64).clone())
     return out
 

@@ -13,6 +13,10 @@ Each collector worker owns one and plays its share of a schedule (:func:`~egg_ag
   collector's batches in the main process (:mod:`~egg_agent.rollout.runner`);
 * with ``command_noise`` > 0 (DART demos) the arm executes each command plus an AR(1) perturbation seeded
   from the episode, while ``"action"`` stays the intended command;
+* relabelling (DAgger, ``label_expert``): in a ``"policy"`` episode a shadow scripted expert, synced to the
+  arm's actual state every step (:meth:`envs.expert.ScriptedExpert.sync`), writes the command it would
+  send as ``("actor", "action")``; with probability ``beta`` per step (seeded from the episode), and on
+  every step from ``takeover_step`` on, the arm executes that command instead of the policy's;
 * robustness: an exception inside the sim or the actor ends that episode with the reason ``error``; with
   ``end_on_nonfinite`` (collection) a non-finite observation ends it with ``nonfinite`` (in evaluation the
   safety guard handles it instead);
@@ -35,10 +39,12 @@ from torchrl.envs import EnvBase  # noqa: E402
 
 from egg_agent.rollout.actors import make_actor  # noqa: E402
 from egg_agent.rollout.episodes import PAD_ID, REASONS, EpisodeSpec, encode_outcome  # noqa: E402
-from envs.expert import PHASE_ID, ExpertConfig  # noqa: E402
+from envs.expert import PHASE_ID, ExpertConfig, ScriptedExpert  # noqa: E402
 
 #: second word of the command-noise RNG seed ([episode seed, NOISE_STREAM]): its own stream per episode
 NOISE_STREAM = 0xDA27
+#: the same for the per-step draws of who acts in a DAgger rollout
+BETA_STREAM = 0xB37A
 
 
 def actor_policy(td: TensorDictBase) -> TensorDictBase:
@@ -57,7 +63,8 @@ class ScheduledEggEnv(EnvBase):
 
     def __init__(self, schedule, env_cfg: dict | None = None, expert_cfg: ExpertConfig | dict | None = None, *,
                  random_duration=(180, 360), command_noise: float = 0.0, command_noise_corr: float = 0.9,
-                 end_on_nonfinite: bool = False, device="cpu"):
+                 end_on_nonfinite: bool = False, label_expert: bool = False, beta: float = 0.0,
+                 takeover_step: int | None = None, device="cpu"):
         super().__init__(device=device, batch_size=torch.Size([]))
         from envs import EnvConfig
 
@@ -72,11 +79,15 @@ class ScheduledEggEnv(EnvBase):
         self.random_duration = tuple(random_duration)
         self.noise_std, self.noise_corr = float(command_noise), float(command_noise_corr)
         self.end_on_nonfinite = bool(end_on_nonfinite)
+        self.label_expert, self.beta = bool(label_expert), float(beta)
+        self.takeover_step = None if takeover_step is None else int(takeover_step)
         self._envs: dict = {}
         self._next = 0
         self.current: EpisodeSpec | None = None
         self.inner = None
         self.actor = None
+        self.shadow = False
+        self.t = 0
         self.last_outcome: dict | None = None
         self.error: str | None = None
         first = self.schedule[0] if self.schedule else EpisodeSpec(PAD_ID, "plain", 190.0, 0, 0)
@@ -143,6 +154,8 @@ class ScheduledEggEnv(EnvBase):
     def _act(self, obs: TensorDictBase):
         if self.actor is None:  # a policy episode: the actor entry holds the measured pose
             return obs.get(("observation", "joint_angle")).numpy().astype(np.float64), PHASE_ID["hold"]
+        if self.shadow:
+            self.actor.sync(self.inner.physics)
         q, phase = self.actor.act(self.inner.physics)
         if not np.all(np.isfinite(q)):
             raise FloatingPointError("non-finite joint command")
@@ -177,7 +190,11 @@ class ScheduledEggEnv(EnvBase):
         self.last_outcome, self.error = None, None
         td = self.inner._reset()
         self._last_obs = td.select("observation").clone()
-        self.actor = make_actor(spec, self.expert_cfg, self.random_duration)
+        self.shadow = spec.mode == "policy" and self.label_expert
+        self.actor = ScriptedExpert(self.expert_cfg) if self.shadow else make_actor(spec, self.expert_cfg,
+                                                                                     self.random_duration)
+        self.t = 0
+        self._beta_rng = np.random.default_rng([int(spec.seed), BETA_STREAM])
         if self.actor is not None:
             self.actor.reset(self.inner.physics, spec.rng_seed)
         self._noise_rng = np.random.default_rng([int(spec.seed), NOISE_STREAM])
@@ -192,8 +209,14 @@ class ScheduledEggEnv(EnvBase):
         if self.current is None:
             return self._pad(first=False)
         env, reason = self.inner, None
+        action = tensordict.get("action")
+        if self.shadow:  # DAgger: the expert's command instead, with probability beta / after takeover
+            take = self._beta_rng.uniform() < self.beta or (self.takeover_step is not None and self.t >= self.takeover_step)
+            if take:
+                action = torch.as_tensor(self._last_q, dtype=torch.float32)
+        self.t += 1
         try:
-            td = env._step(TensorDict({"action": self._executed(tensordict.get("action"))}, batch_size=[]))
+            td = env._step(TensorDict({"action": self._executed(action)}, batch_size=[]))
             if self.end_on_nonfinite and not self._finite(td.select("observation")):
                 reason = "nonfinite"
                 td.update(self._last_obs.clone())

@@ -4,9 +4,10 @@
   (``mode``) and the seed of the in-env actor. An episode is a function of its spec alone, whatever
   worker and whatever position in a schedule it runs at.
 * Seeds: trial ``k`` of seed set ``s`` in a range starting at ``base`` runs the sim seed
-  ``base + 1000 * s + k`` (:func:`episode_seed`). Three disjoint ranges: demos ``DEMO_BASE`` (0; seed sets
-  0..999, so below 1,000,000), tests ``TEST_BASE`` (``eval.seed_base``, 1,000,000) and validation
-  ``VALIDATION_BASE`` (2,000,000; checkpoint selection in training).
+  ``base + 1000 * s + k`` (:func:`episode_seed`). Four disjoint ranges: demos ``DEMO_BASE`` (0; seed sets
+  0..999, so below 1,000,000), tests ``TEST_BASE`` (``eval.seed_base``, 1,000,000; what ``evaluate``
+  reports), validation ``VALIDATION_BASE`` (2,000,000; checkpoint selection in training) and DAgger
+  ``DAGGER_BASE`` (3,000,000 + 1000 * (100 * train seed + round); the rollouts the expert relabels).
 * :func:`condition_label` -- ``"plain@190"``; :data:`REASONS` -- every failure reason an outcome can hold;
   :func:`encode_outcome` / :func:`decode_outcome` -- the outcome as tensors on the final step of an episode
   and back; :func:`shard` -- the worker split.
@@ -29,12 +30,15 @@ ENDS = ("home", "torque-limit", "timeout", "instability")
 #: who acts in an episode: an in-env actor (the scripted expert, an open-loop replay, random smooth motion)
 #: or the collector's policy (``"policy"``: a trained model or the "hold" floor)
 MODES = ("expert", "replay", "random", "policy")
+#: each seed set holds at most this many trials (then the next seed set's seeds begin)
+TRIALS_PER_SET = 1000
 #: the episode id of the padding episodes a worker plays once its share is done (dropped)
 PAD_ID = -1
 
 DEMO_BASE = 0
 TEST_BASE = 1_000_000
 VALIDATION_BASE = 2_000_000
+DAGGER_BASE = 3_000_000
 #: the evaluation expert's RNG seed is ``seed + ACTOR_SEED_STRIDE * episode index``
 ACTOR_SEED_STRIDE = 7919
 

@@ -198,14 +198,16 @@ def episode_keys(keep_images) -> callable:
 
 def run_episodes(schedule, env_cfg: dict, policy_kw: dict, workers: int, chunk: int, state_sizes: dict | None,
                  safety: dict, keep_images=(), show_progress: bool = False, threads: int = 1,
-                 expert: dict | None = None, random_duration=(180, 360)) -> EpisodeAccumulator:
+                 expert: dict | None = None, random_duration=(180, 360),
+                 takeover_step: int | None = None) -> EpisodeAccumulator:
     """Play ``schedule`` through the safety guard; returns the accumulated episodes. An actor schedule
     (mode expert / random) is driven by its in-env actor, a ``"policy"`` one by ``policy_kw``'s policy."""
     acc = EpisodeAccumulator(episode_keys(keep_images))
     actor = bool(schedule) and schedule[0].mode != "policy"
     pol_fn = make_actor_policy if actor else partial(make_eval_policy, **policy_kw)
     env_kwargs = dict(env_cfg=env_cfg, expert_cfg=dict(expert or {}), random_duration=tuple(random_duration),
-                      safety=safety, state_sizes=state_sizes)
+                      safety=safety, state_sizes=state_sizes, label_expert=takeover_step is not None and not actor,
+                      takeover_step=takeover_step)
     return run_schedule(schedule, acc, env_kwargs=env_kwargs, policy_factory=pol_fn, workers=workers,
                         frames_per_worker=chunk, threads=threads, show_progress=show_progress, desc="evaluate")
 
@@ -319,7 +321,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     experiment, train_seed = cfg.name, None
     fb_over = feedback_overrides(e) if e.policy == "model" else {}
     if e.policy == "model":
-        ck, model_cfg, sizes = load_for_eval(e.checkpoint, fb_over)
+        ck, model_cfg, sizes = load_for_eval(str(ckpt_io.find_policy(e.checkpoint, str(e.checkpoint_choice))), fb_over)
         ck_path = ck["path"]
         attention = bool(model_cfg.attention)
         try:
@@ -329,6 +331,8 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
             pass
         if fb_over:  # another policy than the trained one: its own row in a report
             experiment = f"{experiment}@eval.feedback(" + ",".join(f"{k}={v:g}" for k, v in sorted(fb_over.items())) + ")"
+        if e.takeover_step is not None:  # the expert finishes the episode: its own row too
+            experiment = f"{experiment}@takeover({int(e.takeover_step)})"
     env_cfg = env_config_for(cfg, model_cfg)
     mode = str(e.policy) if e.policy in ACTOR_POLICIES else "policy"
     schedule = make_schedule(e.ingredients, e.heats, e.trials, seed=int(e.seed), base=int(e.seed_base), mode=mode,
@@ -340,7 +344,8 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     safety = to_container(e.safety)
     expert = to_container(cfg.collect.expert)
     acc = run_episodes(schedule, env_cfg, policy_kw, e.workers, e.chunk_steps, sizes, safety, keep_images,
-                       bool(e.progress), int(e.threads), expert, tuple(cfg.collect.random_duration))
+                       bool(e.progress), int(e.threads), expert, tuple(cfg.collect.random_duration),
+                       e.takeover_step if e.policy == "model" else None)
     frames_ep = schedule[0].index if keep_images else None
     records = write_records(run_dir, schedule, acc, int(e.arrays_per_condition), frames_ep)
     title = f"Success rate ({cfg.name}, policy={e.policy})"
@@ -350,7 +355,9 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
                # the constant A of a gate-off model (1.0: the paper's ablation; model.fixed_attention)
                "fixed_attention": float(model_cfg.fixed_attention) if model_cfg is not None and not attention else None,
                "feedback": dataclasses.asdict(model_cfg.feedback) if model_cfg is not None else None,
-               "feedback_override": fb_over, "eval_key": eval_key(cfg), **summarize(records, run_dir, title)}
+               "feedback_override": fb_over, "takeover_step": e.takeover_step if e.policy == "model" else None,
+               "eval_key": eval_key(cfg), "test_seeds": sorted({int(x.seed) for x in schedule}),
+               **summarize(records, run_dir, title)}
     if e.figures or e.video:
         from egg_agent.analysis import figures as figs
 

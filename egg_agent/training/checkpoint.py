@@ -63,6 +63,15 @@ def save(path: Path, **payload) -> Path:
     return path
 
 
+def find_policy(path: str | Path, choice: str = "selected") -> Path:
+    """The checkpoint ``evaluate`` runs: a file as given; in a run dir the rollout-selected
+    ``checkpoints/best.pt`` (``choice="selected"``, where ``train.select`` wrote one), else :func:`find`."""
+    p = Path(path)
+    if choice == "selected" and p.is_dir() and (p / "checkpoints" / "best.pt").is_file():
+        return p / "checkpoints" / "best.pt"
+    return find(p)
+
+
 def find(path: str | Path) -> Path:
     """A checkpoint file, or the newest one in a run dir (``checkpoints/final.pt`` then ``last.pt``)."""
     p = Path(path).expanduser()

@@ -259,27 +259,35 @@ class Trainer:
         return T, target, mask
 
     def stage_mtrnn(self) -> None:
-        t, d = self.cfg.train, self.cfg.data
+        t = self.cfg.train
         if self.image_views() and "features" not in self.done:
             raise ConfigError("train.stages: the mtrnn stage needs image features: add 'features' (and 'cae')")
         T, target, mask = self.io_sequences(self.ds)
-        D = T.shape[-1]
         opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
         start, optim_state = self._resume_point("mtrnn")
         if optim_state:
             opt.load_state_dict(optim_state["mtrnn"])
+        self.fit_mtrnn("mtrnn", T, target, mask, opt, start, t.mtrnn_epochs)
+        self.done.append("mtrnn")
+
+    def fit_mtrnn(self, stage: str, T, target, mask, opt, start: int, epochs: int, offset: int = 0) -> None:
+        """BPTT epochs ``start..epochs`` of Eq. 11 on the padded sequences (inputs ``T``, ``target``, ``mask``),
+        logged and checkpointed as ``stage`` (``offset``: epochs done before, for the log's step axis)."""
+        t, d = self.cfg.train, self.cfg.data
+        D = T.shape[-1]
         impl = "fast" if t.fused else "plain"
         batch = min(int(d.batch_episodes), T.shape[0]) if d.slice_len == 0 else int(d.batch_episodes)
-        bar = progress(t.mtrnn_epochs - start, "mtrnn", t.progress)
+        bar = progress(epochs - start, stage, t.progress)
         self.model.mtrnn.train()
         both_seq = torch.cat([T, target], -1)  # inputs and targets sliced together into minibatches
-        for epoch in range(start, t.mtrnn_epochs):
+        weights = self.loss_weights()
+        for epoch in range(start, epochs):
             sums, n = {}, 0
             for both, mb in self.batches(both_seq, mask, batch):
                 xb, tb = both[..., :D], both[..., D:]
                 if t.input_noise > 0:  # inputs only: the targets stay clean
                     xb = xb + t.input_noise * torch.randn(xb.shape, generator=self.gen)
-                loss, per = mtrnn_loss(self.model.mtrnn, tb, mb, impl=impl, inputs=xb)
+                loss, per = mtrnn_loss(self.model.mtrnn, tb, mb, impl=impl, inputs=xb, weights=weights)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if t.grad_clip > 0:
@@ -291,16 +299,123 @@ class Trainer:
                 n += w
             metrics = {k: v / max(n, 1) for k, v in sums.items()}
             if not np.isfinite(metrics["total"]):
-                raise DataError(f"mtrnn: the loss became non-finite at epoch {epoch + 1} (lower train.lr?)")
-            self.epochs["mtrnn"] = epoch + 1
-            if (epoch + 1) % t.log_every == 0 or epoch + 1 == t.mtrnn_epochs:
-                self.log("mtrnn", epoch + 1, metrics)
+                raise DataError(f"{stage}: the loss became non-finite at epoch {epoch + 1} (lower train.lr?)")
+            self.epochs[stage] = epoch + 1
+            if (epoch + 1) % t.log_every == 0 or epoch + 1 == epochs:
+                self.log(stage, offset + epoch + 1, metrics)
             bar.update(1)
             bar.set_postfix(loss=f"{metrics['total']:.5f}")
-            if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < t.mtrnn_epochs:
-                self.save("mtrnn", epoch + 1, {"mtrnn": opt.state_dict()})
+            if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < epochs:
+                self.save(stage, epoch + 1, {"mtrnn": opt.state_dict()})
+            if t.select.every and ((offset + epoch + 1) % t.select.every == 0 or epoch + 1 == epochs):
+                self.select_checkpoint(stage, epoch + 1, opt)
+                self.model.mtrnn.train()
         bar.close()
-        self.done.append("mtrnn")
+
+    # -- rollout-based checkpoint selection ---------------------------------------------------------
+    def select_checkpoint(self, stage: str, epoch: int, opt) -> None:
+        """``train.select``: the current policy closed loop on the validation seeds; the best so far is
+        ``checkpoints/best.pt``. The curve (success and egg-state means per check) goes to the history."""
+        import shutil
+
+        from egg_agent.rollout.episodes import VALIDATION_BASE, make_schedule
+        from egg_agent.rollout.evaluate import EGG_STATE_FIELDS, egg_state_means, env_config_for, run_episodes
+
+        sel = self.cfg.train.select
+        path = self.save(stage, epoch, {"mtrnn": opt.state_dict()})
+        cell = self.model.mtrnn.cell
+        sizes = {"u_cf": cell.cf_size, "u_cs": cell.cs_size, "y_io": cell.io_dim}
+        schedule = make_schedule(list(self.cfg.collect.ingredients), [float(h) for h in self.cfg.collect.heats],
+                                 int(sel.trials), seed=int(self.cfg.seed), base=VALIDATION_BASE, mode="policy")
+        acc = run_episodes(schedule, env_config_for(self.cfg, self.model_cfg),
+                           dict(ckpt_path=str(path), kind="model", threads=1), int(sel.workers), 64, sizes,
+                           to_container(self.cfg.eval.safety))
+        outs = [acc.outcome[s.index] for s in schedule]
+        rate = sum(bool(o["success"]) for o in outs) / len(outs)
+        egg = egg_state_means(outs)
+        bad = sum(o["raw"] + o["burnt"] + o["pushed_out"] for o in outs) / len(outs)
+        curve = self.history.setdefault("selection", {})
+        for k, v in (("epoch", float(self.epochs.get("mtrnn", 0) + self.epochs.get("dagger", 0))),
+                     ("success_rate", rate), ("bad_particles", bad),
+                     *((f"egg_{k}", float(egg[k])) for k in EGG_STATE_FIELDS)):
+            curve.setdefault(k, []).append(v)
+        best = self.history.setdefault("selection_best", {})
+        if not best or (rate, -bad) > (best["success_rate"][-1], -best["bad_particles"][-1]):
+            for k in ("epoch", "success_rate", "bad_particles"):
+                best[k] = [curve[k][-1]]
+            best["stage"] = [0.0 if stage == "mtrnn" else 1.0]
+            shutil.copyfile(path, self.run_dir / "checkpoints" / ".best.pt.tmp")
+            (self.run_dir / "checkpoints" / ".best.pt.tmp").replace(self.run_dir / "checkpoints" / "best.pt")
+        note(f"select: {stage} epoch {epoch}: validation success {rate:.0%} (bad particles {bad:.1f}); "
+             f"best {best['success_rate'][-1]:.0%} at epoch {best['epoch'][-1]:.0f}")
+
+    def loss_weights(self) -> torch.Tensor | None:
+        """``train.loss_weights`` as a per-IO-dimension vector [D] (None: none set, Eq. 11 as written)."""
+        w = dict(self.cfg.train.loss_weights or {})
+        if not w:
+            return None
+        layout = io_layout(self.model_cfg)
+        vec = torch.ones(layout[-1][2])
+        for m, a, b in layout:
+            vec[a:b] = float(w.get(m, w.get("image", 1.0) if m.startswith("image_") else 1.0))
+        return vec
+
+    # -- stage: dagger ----------------------------------------------------------------------------
+    def stage_dagger(self) -> None:
+        """``train.dagger``: rounds of rollouts of the current policy relabelled by the scripted expert
+        (:mod:`egg_agent.rollout.dagger`), each followed by ``dagger.epochs`` MTRNN epochs on the demos +
+        every round so far (the aggregate; the optimiser and the normaliser carry on). Round r's data is
+        ``<run dir>/dagger/round_<r>``; a resumed run reuses the rounds already on disk."""
+        from egg_agent.rollout.dagger import dagger_rollouts
+        from egg_agent.rollout.evaluate import env_config_for
+
+        t, dg = self.cfg.train, self.cfg.train.dagger
+        if int(dg.rounds) == 0:
+            note("note: stage dagger skipped: train.dagger.rounds is 0")
+            return
+        if "mtrnn" not in self.done:
+            raise ConfigError("train.stages: the dagger stage needs a trained MTRNN: add 'mtrnn' before it")
+        if any(e.get("source") != "sim" for e in self.ds.episodes):
+            raise ConfigError("train.dagger: DAgger needs the sim's expert; the training data are not sim demos")
+        env_cfg = env_config_for(self.cfg, self.model_cfg)
+        cell = self.model.mtrnn.cell
+        sizes = {"u_cf": cell.cf_size, "u_cs": cell.cs_size, "y_io": cell.io_dim}
+        demos = self.io_sequences(self.ds)
+        rounds, history = [], self.history.setdefault("dagger_rounds", {})
+        opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
+        start_round, epoch0, optim_state = 0, 0, None
+        r = self.resume
+        if r is not None and r["stage"] == "dagger" and "dagger" not in self.done:
+            ckpt_io.set_rng_state(r["rng"], self.gen)
+            start_round, epoch0 = divmod(int(r["epoch"]), int(dg.epochs))
+            optim_state = r["optim"]
+        if optim_state:
+            opt.load_state_dict(optim_state["mtrnn"])
+        for k in range(int(dg.rounds)):
+            beta = float(dg.beta[min(k, len(dg.beta) - 1)])
+            folder = self.run_dir / "dagger" / f"round_{k}"
+            if k >= start_round:  # the rollouts of this round (resumable: episodes on disk are kept)
+                policy_ckpt = self.save("dagger", k * int(dg.epochs) + (epoch0 if k == start_round else 0),
+                                        {"mtrnn": opt.state_dict()})
+                summ = dagger_rollouts(str(policy_ckpt), folder, ingredients=list(self.cfg.collect.ingredients),
+                                       heats=[float(h) for h in self.cfg.collect.heats], trials=int(dg.trials),
+                                       seed_set=100 * int(self.cfg.seed) + k, beta=beta, env_cfg=env_cfg,
+                                       expert_cfg=to_container(self.cfg.collect.expert),
+                                       safety=to_container(self.cfg.eval.safety), state_sizes=sizes,
+                                       workers=int(dg.workers), image_size=int(env_cfg.get("image_size", 128)))
+                for key, value in (("beta", beta), ("rollout_success", float(summ["success_rate"]))):
+                    h = history.setdefault(key, [])
+                    h[k:] = [value]
+            ds = EggDataset(folder, cache_dir=self.run_dir / "data_cache" / f"dagger_{k}")
+            self.encode_features(ds)
+            rounds.append(self.io_sequences(ds))
+            if k < start_round:
+                continue
+            T, target, mask = cat_padded([demos, *rounds])
+            first = epoch0 if k == start_round else 0
+            torch.set_num_threads(int(t.threads))
+            self.fit_mtrnn("dagger", T, target, mask, opt, k * int(dg.epochs) + first, (k + 1) * int(dg.epochs))
+        self.done.append("dagger")
 
     def batches(self, T: torch.Tensor, mask: torch.Tensor, batch: int):
         """Minibatches of one epoch: whole episodes (``data.slice_len == 0``), or random slices of
@@ -369,6 +484,18 @@ class Trainer:
                 x = ds.load_episode(i, with_features=False).get(("observation", "image", v))
                 feats.append(torch.cat([cae.encode(to_unit_float(x[j:j + chunk])) for j in range(0, x.shape[0], chunk)]))
             ds.add_features(v, feats)
+
+
+def cat_padded(parts) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Concatenate ``(T, target, mask)`` triples of padded episodes [B_i, T_i, D] along B, padding time to
+    the longest (mask False there)."""
+    Tmax = max(p[0].shape[1] for p in parts)
+
+    def pad(x):
+        extra = Tmax - x.shape[1]
+        return x if extra == 0 else torch.cat([x, x.new_zeros((x.shape[0], extra, *x.shape[2:]))], 1)
+
+    return tuple(torch.cat([pad(p[i]) for p in parts], 0) for i in range(3))
 
 
 def load_trained_caes(trainer: Trainer, source: str) -> str:
@@ -446,12 +573,12 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         note("note: train.cae_from is ignored when resuming (the checkpoint holds the CAEs)")
     elif t.cae_from:
         cae_from = load_trained_caes(trainer, t.cae_from)
-    stages = [s for s in ("cae", "features", "mtrnn") if s in t.stages]
+    stages = [s for s in ("cae", "features", "mtrnn", "dagger") if s in t.stages]
     default_threads = torch.get_num_threads()
     for stage in stages:
         if stage in trainer.done and not (stage == "features" and trainer.image_views()):
             continue
-        torch.set_num_threads(int(t.threads) if stage == "mtrnn" else int(t.cae_threads) or default_threads)
+        torch.set_num_threads(int(t.threads) if stage in ("mtrnn", "dagger") else int(t.cae_threads) or default_threads)
         getattr(trainer, f"stage_{stage}")()
     final = trainer.save("done", 0, {}, final=True)
     trainer.save("done", 0, {})
@@ -460,8 +587,9 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         "name": cfg.name,
         "seed": int(cfg.seed),
         "stages": stages,
-        "epochs": {s: int(trainer.epochs.get(s, 0)) for s in ("cae", "mtrnn") if s in stages},
-        "final_loss": {s: {k: v[-1] for k, v in h.items()} for s, h in trainer.history.items()},
+        "epochs": {s: int(trainer.epochs.get(s, 0)) for s in ("cae", "mtrnn", "dagger") if s in stages},
+        "final_loss": {s: {k: v[-1] for k, v in h.items()} for s, h in trainer.history.items()
+                       if s not in ("dagger_rounds", "selection", "selection_best")},
         "checkpoint": str(final),
         "cae_from": cae_from,  # the checkpoint whose CAEs this run started from (train.cae_from)
         "modalities": model_cfg.modalities,
@@ -472,6 +600,13 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         "notes": ds.notes,
         "wall_s": round(time.time() - t0, 2),
     }
+    if "selection" in trainer.history:  # the curve and the chosen checkpoint (train.select)
+        b = trainer.history["selection_best"]
+        summary["selection"] = {"curve": trainer.history["selection"],
+                                "chosen": {"epoch": int(b["epoch"][-1]), "success_rate": b["success_rate"][-1],
+                                           "checkpoint": str(run_dir / "checkpoints" / "best.pt")}}
+    if "dagger_rounds" in trainer.history:  # per round: its beta and how the mixed policy did in its rollouts
+        summary["dagger"] = trainer.history["dagger_rounds"]
     next_step = {}
     if "mtrnn" in trainer.done:
         next_step["train"] = trainer.next_step_mse(ds)

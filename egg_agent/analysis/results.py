@@ -1,0 +1,88 @@
+"""The headline results table, regenerated from committed ``summary.json`` files (``results/``).
+
+Layout: one folder per row, ``results/<row>/``, holding the ``evaluate`` summaries of that row (one per
+training seed: ``seed<k>.json``, or one file for a baseline) and ``command.txt``, the commands that made
+them. :func:`results_table` aggregates each row (success per seed, mean +- sd over seeds, how the
+episodes ended) into a markdown table; :func:`write_results_block` puts it between the
+``<!-- results:begin -->`` / ``<!-- results:end -->`` markers of a markdown file (``docs/results.md``):
+``python -m egg_agent report results/ report.results_md=docs/results.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from egg_agent.atomic import write_text
+from egg_agent.errors import DataError
+
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+
+
+def _mean_sd(xs: list[float]) -> tuple[float, float]:
+    m = sum(xs) / len(xs)
+    sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1)) if len(xs) > 1 else 0.0
+    return m, sd
+
+
+def load_rows(results_dir: Path) -> list[dict]:
+    """``[{"row", "summaries": [...], "command"}]`` for every row folder, in name order."""
+    rows = []
+    for d in sorted(p for p in Path(results_dir).iterdir() if p.is_dir()):
+        summaries = []
+        for f in sorted(d.glob("*.json")):
+            try:
+                s = json.loads(f.read_text())
+            except ValueError as err:
+                raise DataError(f"{f}: not a JSON summary ({err})") from None
+            if "success_rate" not in s or "episodes" not in s:
+                raise DataError(f"{f}: not an evaluate summary (no success_rate / episodes)")
+            summaries.append(s)
+        if not summaries:
+            continue
+        cmd = d / "command.txt"
+        rows.append({"row": d.name, "summaries": summaries,
+                     "command": cmd.read_text().strip() if cmd.is_file() else ""})
+    return rows
+
+
+def results_table(results_dir: Path) -> str:
+    """The markdown table of the rows under ``results_dir``."""
+    lines = ["| row | experiment | success per training seed | mean ± sd over seeds | episodes | how they end | test seeds |",
+             "|---|---|---|---|---|---|---|"]
+    cmds = []
+    for r in load_rows(results_dir):
+        ss = r["summaries"]
+        per = [f"{s.get('successes', round(s['success_rate'] * s['episodes']))}/{s['episodes']}" for s in ss]
+        m, sd = _mean_sd([100.0 * s["success_rate"] for s in ss])
+        n = sum(int(s["episodes"]) for s in ss)
+        ends: dict = {}
+        for s in ss:
+            for k, v in ((s.get("egg") or {}).get("ends") or {}).items():
+                ends[k] = ends.get(k, 0) + int(v)
+        how = ", ".join(f"{v} {k}" for k, v in sorted(ends.items(), key=lambda kv: (-kv[1], kv[0])))
+        seeds = sorted({int(x) for s in ss for x in (s.get("test_seeds") or [])})
+        seed_txt = f"{seeds[0]:,}–{seeds[-1]:,}" if seeds else ""
+        exp = ss[0].get("experiment") or ss[0].get("name", "")
+        lines.append(f"| {r['row']} | `{exp}` | {', '.join(per)} | **{m:.0f}% ± {sd:.0f}** | {n} | {how} | {seed_txt} |")
+        if r["command"]:
+            cmds.append(f"- `{r['row']}`:\n" + "\n".join(f"  `{c}`" for c in r["command"].splitlines() if c.strip()))
+    return "\n".join(lines + ([""] + ["Commands:"] + cmds if cmds else [])) + "\n"
+
+
+def write_results_block(md_path: Path, table: str) -> None:
+    """Replace the block between the markers of ``md_path`` by ``table`` (atomically)."""
+    md_path = Path(md_path)
+    text = md_path.read_text()
+    if BEGIN not in text or END not in text:
+        raise DataError(f"{md_path}: no {BEGIN} ... {END} block to fill")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    write_text(md_path, f"{head}{BEGIN}\n{table}{END}{tail}")
+
+
+def results_block(md_path: Path) -> str:
+    """The table currently between the markers of ``md_path``."""
+    text = Path(md_path).read_text()
+    return text.split(BEGIN, 1)[1].split(END, 1)[0].lstrip("\n")

@@ -1,0 +1,107 @@
+"""Closed-loop training remedies: DAgger with the privileged expert: the shadow expert relabels the states a policy visits (synced to the
+arm's actual state), beta mixes who acts, the rollouts are stored with the expert's command as the
+action, and ``train.dagger`` trains on demos + rounds; ``eval.takeover_step`` hands an episode over."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from egg_agent.rollout.episodes import DAGGER_BASE, EpisodeSpec
+from egg_agent.rollout.runner import make_rollout_env
+
+TINY = dict(n_particles=24, cook_speed=4.0, time_limit_steps=40, image_size=32, home_hold_steps=2)
+
+
+def _hold_rollout(beta: float, takeover=None, steps: int = 30):
+    """A "policy" episode whose policy holds the current pose; returns (labels, executed ctrl, joint angles)."""
+    env = make_rollout_env([EpisodeSpec(0, "plain", 190.0, 0, DAGGER_BASE, "policy")], TINY, label_expert=True,
+                           beta=beta, takeover_step=takeover)
+    td = env.reset()
+    labels, ctrl, q = [], [], []
+    for _ in range(steps):
+        labels.append(td.get(("actor", "action")).numpy().copy())
+        td.set("action", td.get(("observation", "joint_angle")).clone())  # the "hold" policy
+        td = env.step(td)
+        ctrl.append(env.base_env.inner.physics.data.ctrl[:7].copy())
+        nxt = td.get("next")
+        q.append(nxt.get(("observation", "joint_angle")).numpy().copy())
+        if bool(nxt.get("done")):
+            break
+        td = nxt
+    env.close()
+    return np.array(labels), np.array(ctrl), np.array(q)
+
+
+def test_beta_one_executes_the_experts_labels():
+    labels, ctrl, q = _hold_rollout(beta=1.0)
+    np.testing.assert_allclose(ctrl, labels[: len(ctrl)], atol=1e-5)
+    assert np.abs(q[-1] - q[0]).max() > 0.05  # the expert moved the arm
+
+
+def test_beta_zero_the_policy_acts_and_the_expert_only_labels():
+    labels, ctrl, q = _hold_rollout(beta=0.0, steps=20)
+    assert np.abs(q[-1] - q[0]).max() < 0.02  # the hold policy kept the arm still
+    assert np.abs(labels[-1] - q[-1]).max() > 0.01  # while the expert, synced to the arm, wants to move it
+    again, _, _ = _hold_rollout(beta=0.0, steps=20)
+    np.testing.assert_array_equal(labels, again)  # the relabelling is a function of the episode
+
+
+def test_takeover_hands_the_episode_to_the_expert():
+    labels, ctrl, q = _hold_rollout(beta=0.0, takeover=10)
+    assert np.abs(q[9] - q[0]).max() < 0.02  # held until the takeover step
+    np.testing.assert_allclose(ctrl[10:], labels[10:len(ctrl)], atol=1e-5)  # then the expert's commands
+
+
+@pytest.mark.slow
+def test_train_dagger_round_stores_expert_labels_and_retrains(cli, tmp_path):
+    from egg_agent.data import EggDataset
+
+    args = ["train", "env=fast", "env.image_size=32", "env.time_limit_steps=40", "collect.trials=1",
+            "collect.ingredients=[plain]", "collect.heats=[190]", "collect.progress=false", "train.cae_epochs=1",
+            "train.mtrnn_epochs=3", "train.progress=false", "train.stages=[cae,features,mtrnn,dagger]",
+            "train.dagger.rounds=2", "train.dagger.trials=1", "train.dagger.epochs=2", "train.dagger.workers=1",
+            "train.dagger.beta=[0.5,0.0]", "train.checkpoint_every=1"]
+    r = cli(*args)
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = r.summary
+    assert s["stages"] == ["cae", "features", "mtrnn", "dagger"] and s["epochs"]["dagger"] == 4
+    assert s["dagger"]["beta"] == [0.5, 0.0] and len(s["dagger"]["rollout_success"]) == 2
+    for k in range(2):
+        ds = EggDataset(r.run_dir / "dagger" / f"round_{k}")
+        assert len(ds) == 1
+        e = ds.episodes[0]
+        assert e["mode"] == "dagger" and e["seed"] == DAGGER_BASE + 1000 * k and e["beta"] == [0.5, 0.0][k]
+        td = ds.load_episode(0)
+        assert td.get(("observation", "image", "whole")).shape[-1] == 32  # what the policy saw
+        assert torch.isfinite(td.get("action")).all()
+    meta = json.loads((r.run_dir / "dagger" / "round_1" / "meta.json").read_text())
+    assert meta["dagger"]["beta"] == 0.0
+    ck = torch.load(r.run_dir / "checkpoints" / "final.pt", weights_only=True)
+    assert "dagger" in ck["done_stages"]
+
+
+@pytest.mark.slow
+def test_rollout_checkpoint_selection_keeps_the_best_and_evaluate_uses_it(cli, tmp_path):
+    args = ["train", "env=fast", "env.image_size=32", "env.time_limit_steps=30", "collect.trials=1",
+            "collect.ingredients=[plain]", "collect.heats=[190]", "collect.progress=false", "train.cae_epochs=1",
+            "train.mtrnn_epochs=4", "train.progress=false", "train.select.every=2", "train.select.workers=1"]
+    r = cli(*args)
+    assert r.returncode == 0, r.stderr[-3000:]
+    sel = r.summary["selection"]
+    assert sel["curve"]["epoch"] == [2.0, 4.0] and len(sel["curve"]["success_rate"]) == 2
+    assert set(sel["curve"]) >= {"egg_mean_doneness", "egg_raw", "bad_particles"}
+    assert sel["chosen"]["epoch"] in (2, 4) and (r.run_dir / "checkpoints" / "best.pt").is_file()
+    assert "select: mtrnn epoch 2: validation success" in r.stderr
+    ev = cli("evaluate", f"eval.checkpoint={r.run_dir}", "env=fast", "env.time_limit_steps=30",
+             "eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=1", "eval.figures=false",
+             "eval.progress=false")
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    assert ev.summary["checkpoint"].endswith("best.pt") and ev.summary["test_seeds"] == [1_000_000]
+    final = cli("evaluate", f"eval.checkpoint={r.run_dir}", "eval.checkpoint_choice=final", "env=fast",
+                "env.time_limit_steps=30", "eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=1",
+                "eval.figures=false", "eval.progress=false")
+    assert final.returncode == 0 and final.summary["checkpoint"].endswith("final.pt")
