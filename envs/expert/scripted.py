@@ -733,6 +733,22 @@ class ScriptedExpert:
         cfg = self.cfg
         self.plan = _Plan("return", [self._wp(self.xy_cmd, cfg.lift_height + 0.03, self.delta_cmd, True)])
 
+    def sync(self, physics) -> None:
+        """Take the arm's actual state as the expert's own command (the relabeller: another controller --
+        a learned policy -- drove the arm). The next :meth:`act` then plans from where the arm is: toward
+        the current waypoint from the real tip (steering back to its path, off the wall), the egg deciding
+        the strokes and the exit as always."""
+        if self.t <= self.pause or self.plan.phase == "approach":
+            return  # the approach is a fixed joint-space path from the home pose
+        self.q_cmd = np.asarray(physics.arm_qpos(), float).copy()
+        if self.plan.phase in ("home", "hold"):
+            return
+        tip = physics.turner_tip_pos()
+        rot = ik.fk(physics, self.q_cmd)[1]
+        self.xy_cmd = np.asarray(tip[:2], float).copy()
+        self.clear_cmd = float(np.clip(tip[2] - self._tip_z(rot, 0.0), 0.0, self.cfg.lift_height + 0.03))
+        self.lag_steps = 0
+
     # ------------------------------------------------------------------ control step
     def _home_step(self) -> tuple[np.ndarray, int]:
         dq = self.home - self.q_cmd
