@@ -1,8 +1,8 @@
 """The headline results table, regenerated from committed ``summary.json`` files (``results/``).
 
-Layout: one folder per row, ``results/<row>/``, holding the ``evaluate`` summaries of that row (one per
-training seed: ``seed<k>.json``, or one file for a baseline) and ``command.txt``, the commands that made
-them. :func:`results_table` aggregates each row (success per seed, mean +- sd over seeds, how the
+Layout: one folder per row, ``results/<row>/``, holding the ``evaluate`` summaries of that row (one or
+more per training seed: ``seed<k>[-<part>].json``; the parts of one seed -- evaluations on further test
+seeds -- are pooled; a baseline has no training seed) and ``command.txt``, the commands that made them. :func:`results_table` aggregates each row (success per seed, mean +- sd over seeds, how the
 episodes ended) into a markdown table; :func:`write_results_block` puts it between the
 ``<!-- results:begin -->`` / ``<!-- results:end -->`` markers of a markdown file (``docs/results.md``):
 ``python -m egg_agent report results/ report.results_md=docs/results.md``.
@@ -24,6 +24,10 @@ def _mean_sd(xs: list[float]) -> tuple[float, float]:
     m = sum(xs) / len(xs)
     sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1)) if len(xs) > 1 else 0.0
     return m, sd
+
+
+def _successes(s: dict) -> int:
+    return int(s.get("successes", round(s["success_rate"] * s["episodes"])))
 
 
 def load_rows(results_dir: Path) -> list[dict]:
@@ -54,8 +58,12 @@ def results_table(results_dir: Path) -> str:
     cmds = []
     for r in load_rows(results_dir):
         ss = r["summaries"]
-        per = [f"{s.get('successes', round(s['success_rate'] * s['episodes']))}/{s['episodes']}" for s in ss]
-        m, sd = _mean_sd([100.0 * s["success_rate"] for s in ss])
+        by_seed: dict = {}
+        for s in ss:  # the evaluations of one training seed pooled
+            k, n_ok = by_seed.get(s.get("train_seed"), (0, 0)), _successes(s)
+            by_seed[s.get("train_seed")] = (k[0] + int(s["episodes"]), k[1] + n_ok)
+        per = [f"{ok}/{n}" for n, ok in by_seed.values()]
+        m, sd = _mean_sd([100.0 * ok / n for n, ok in by_seed.values()])
         n = sum(int(s["episodes"]) for s in ss)
         ends: dict = {}
         for s in ss:
@@ -65,7 +73,8 @@ def results_table(results_dir: Path) -> str:
         seeds = sorted({int(x) for s in ss for x in (s.get("test_seeds") or [])})
         seed_txt = f"{seeds[0]:,}–{seeds[-1]:,}" if seeds else ""
         exp = ss[0].get("experiment") or ss[0].get("name", "")
-        lines.append(f"| {r['row']} | `{exp}` | {', '.join(per)} | **{m:.0f}% ± {sd:.0f}** | {n} | {how} | {seed_txt} |")
+        rate = f"**{m:.0f}% ± {sd:.0f}**" if len(by_seed) > 1 else f"**{m:.0f}%** (one seed)"
+        lines.append(f"| {r['row']} | `{exp}` | {', '.join(per)} | {rate} | {n} | {how} | {seed_txt} |")
         if r["command"]:
             cmds.append(f"- `{r['row']}`:\n" + "\n".join(f"  `{c}`" for c in r["command"].splitlines() if c.strip()))
     return "\n".join(lines + ([""] + ["Commands:"] + cmds if cmds else [])) + "\n"
