@@ -42,9 +42,10 @@ def test_real_logs_eval_mse(cli, real_logs):
     # and torques, normalised with the run's min-max statistics
     norm = Normalizer.from_state_dict(ckpt_io.load(r.run_dir / "checkpoints" / "final.pt")["normalizer"])
     td, _, _ = read_real_log(real_logs / "test_normal_4_1")
-    q = norm.normalize("motor", td.get(("observation", "joint_angle")).float())
-    act = norm.normalize("motor", td.get("action").float())
-    tq = norm.normalize("torque", td.get(("observation", "joint_torque")).float())
+    # data.out_of_range=clip (the real_logs experiment): held-out values clipped to the training range
+    q = norm.normalize("motor", td.get(("observation", "joint_angle")).float(), clip=True)
+    act = norm.normalize("motor", td.get("action").float(), clip=True)
+    tq = norm.normalize("torque", td.get(("observation", "joint_torque")).float(), clip=True)
     linear = torch.cat([q[:1], 2 * q[1:-1] - q[:-2]])
     assert ns["eval"]["hold"]["motor"] == pytest.approx(float((q[:-1] - act[:-1]).pow(2).mean()), rel=1e-4)
     assert ns["eval"]["linear"]["motor"] == pytest.approx(float((linear - act[:-1]).pow(2).mean()), rel=1e-4)

@@ -361,7 +361,7 @@ def report(cfg: DictConfig, run_dir: Path) -> dict:
     if not root.is_dir():
         raise ConfigError(f"report.path: expected a directory, found {str(root)!r}")
     out_dir = Path(r.out).resolve() if r.out else run_dir
-    if r.results_md:
+    if r.get("results_md"):
         from egg_agent.analysis.results import results_table, write_results_block
 
         table = results_table(root)

@@ -39,6 +39,11 @@ class DataConfig:
     - ``slice_len``: 0 = whole episodes (padded, masked), else slices of that many steps.
     - ``batch_episodes``: episodes (or slices) per batch.
     - ``interpolation``: OpenCV interpolation used to resize images ("area", "linear", "nearest", "cubic").
+    - ``out_of_range``: what the held-out data (``eval_dirs``) does with sensor values outside the training
+      data's min-max range (:mod:`egg_agent.data.normalize`): "keep" (default: normalised linearly, beyond
+      the target interval) or "clip" (clamped to the training range, so normalised to the target interval;
+      the held-out dataset's notes name each file and how many values were clipped). "clip" takes the
+      range from ``paths`` (the data the normaliser is fitted on), so it needs ``paths``.
     """
 
     paths: list[str] = field(default_factory=list)
@@ -49,12 +54,15 @@ class DataConfig:
     batch_episodes: int = 8
     interpolation: str = "area"
     norm: NormConfig = field(default_factory=NormConfig)
+    out_of_range: str = "keep"
     #: with ``paths`` empty, ``train`` uses the sim demo set of the ``collect`` and ``env`` config, collected
     #: once (with this seed) into ``outputs/datasets/demos-<hash>`` and shared by every run that asks for it
     demo_seed: int = 0
 
 
 INTERPOLATIONS = ("area", "linear", "nearest", "cubic")
+#: the values of ``data.out_of_range`` (held-out values outside the training range, see egg_agent.data.normalize)
+OUT_OF_RANGE = ("keep", "clip")
 
 
 def validate_data_config(cfg) -> None:
@@ -70,6 +78,8 @@ def validate_data_config(cfg) -> None:
         raise ConfigError(f"data.batch_episodes: expected a positive integer, found {cfg.batch_episodes}")
     if str(cfg.interpolation) not in INTERPOLATIONS:
         raise ConfigError(f"data.interpolation: expected one of {list(INTERPOLATIONS)}, found {cfg.interpolation!r}")
+    if str(getattr(cfg, "out_of_range", "keep")) not in OUT_OF_RANGE:
+        raise ConfigError(f"data.out_of_range: expected one of {list(OUT_OF_RANGE)}, found {cfg.out_of_range!r}")
     for name in ("motor", "torque", "tactile"):
         r = list(getattr(cfg.norm, name))
         if len(r) != 2 or not float(r[0]) < float(r[1]):

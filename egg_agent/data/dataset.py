@@ -25,12 +25,19 @@ from egg_agent.data.config import NormConfig
 from egg_agent.data.normalize import Normalizer
 from egg_agent.data.real_log import SENSOR_FILE, is_real_log, read_real_log
 from egg_agent.data.writer import EpisodeWriter, read_meta
-from egg_agent.errors import DataError
+from egg_agent.errors import ConfigError, DataError
 
 CACHE = "cache"
 FEATURES = "features"
 FEATURE_INDEX = "index.json"
 NORMALIZER = "normalizer.json"
+#: ``meta.json`` field of a dataset whose sensor values are clipped to a training range on reading
+#: (``data.out_of_range=clip``): the training normaliser's ``to_dict()``
+CLIP_RANGE = "clip_to_training_range"
+#: sensor keys clipped under ``CLIP_RANGE`` and the normaliser modality whose range they take
+CLIP_KEYS = ((S.JOINT, "motor"), (S.ACTION, "motor"), (S.TORQUE, "torque"), (S.TACTILE, "tactile"))
+#: a note says a modality lies largely outside the training range when more than this fraction is clipped
+CLIP_WARN_FRACTION = 0.05
 
 
 @contextmanager
@@ -67,6 +74,9 @@ class EggDataset:
             raise DataError(f"{self.root / S.META}: the dataset has no episodes")
         self.cache_dir = Path(cache_dir) if cache_dir is not None else self.root / CACHE
         self.notes: list[str] = list(self.meta.get("notes", []))
+        #: the training range this dataset's sensor values are clipped to on reading (``data.out_of_range``)
+        self.clip_range: Normalizer | None = (Normalizer.from_dict(self.meta[CLIP_RANGE])
+                                              if self.meta.get(CLIP_RANGE) else None)
         self._features: dict[str, torch.Tensor] = {}
         self._offsets = [0]
         for e in self.episodes:
@@ -140,7 +150,9 @@ class EggDataset:
 
         ``"episode"`` is set to ``i`` (unique within this dataset), ``"is_init"`` [T, 1] marks step 0
         (unless stored), and features added with :meth:`add_features` override stored ones. The tensors map
-        the files copy-on-write: in-place changes stay in memory and never reach the dataset.
+        the files copy-on-write: in-place changes stay in memory and never reach the dataset. In a dataset
+        built with a training range (``data.out_of_range=clip``, :attr:`clip_range`) the joint angles,
+        actions, torques and tactile values are clamped to it.
         """
         if not 0 <= i < len(self.episodes):
             raise IndexError(f"episode {i} out of range (dataset has {len(self.episodes)})")
@@ -153,6 +165,8 @@ class EggDataset:
         if td.batch_size != torch.Size([T]):
             raise DataError(f"{path}: episode has batch size {list(td.batch_size)}, meta.json says [{T}]")
         td = td.copy()
+        if self.clip_range is not None:
+            clip_sensors(td, self.clip_range)
         td.set(S.EPISODE, torch.full((T,), i, dtype=torch.int64))
         if S.IS_INIT not in td.keys():
             init = torch.zeros(T, 1, dtype=torch.bool)
@@ -366,8 +380,45 @@ def resolve_sources(paths: Sequence[str | os.PathLike]) -> list[tuple[str, Path]
     return out
 
 
+def clip_sensors(td: TensorDict, norm: Normalizer) -> dict[str, tuple[int, int]]:
+    """Clamp the sensor entries of episode ``td`` (in place, new tensors) to the training [min, max] of
+    ``norm``; returns ``{key: (values outside, values)}`` for the keys present (:data:`CLIP_KEYS`)."""
+    keys = set(td.keys(include_nested=True))
+    counts = {}
+    for key, m in CLIP_KEYS:
+        if key in keys and m in norm.stats:
+            x = td.get(key)
+            counts[S.key_str(key)] = (int(norm.outside(m, x).sum()), int(x.numel()))
+            td.set(key, norm.clip_raw(m, x))
+    return counts
+
+
+def _clip_note(entry: dict, path: Path, counts: dict[str, tuple[int, int]]) -> str:
+    """One line: which file of episode ``entry`` was clipped, and how many values per modality."""
+    where = Path(entry["origin"]) / SENSOR_FILE if entry.get("source") == "real_log" and entry.get("origin") else path
+    name = entry.get("name") or f"episode {entry['id']}"
+    by_mod: dict[str, list[int]] = {}
+    for key, m in CLIP_KEYS:
+        k = S.key_str(key)
+        if k in counts:
+            label = "actions" if key == S.ACTION else "joint angles" if m == "motor" else m
+            c = by_mod.setdefault(label, [0, 0])
+            c[0] += counts[k][0]
+            c[1] += counts[k][1]
+    if not any(n for n, _ in by_mod.values()):
+        return f"{name}: {where}: every sensor value inside the training range (data.out_of_range=clip: nothing clipped)"
+    parts = [f"{m} {n}/{tot} ({100 * n / max(tot, 1):.1f}%)" for m, (n, tot) in by_mod.items()]
+    far = [m for m, (n, tot) in by_mod.items() if n > CLIP_WARN_FRACTION * tot]
+    line = (f"{name}: {where}: values outside the training range clipped to it, i.e. normalised to the target "
+            f"interval (data.out_of_range=clip): " + ", ".join(parts))
+    if far:
+        line += (f"; more than {CLIP_WARN_FRACTION:.0%} of its {', '.join(far)} lie outside what the model was "
+                 f"trained on")
+    return line
+
+
 def build_dataset(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike, image_size: int = 128,
-                  interpolation: str = "area") -> EggDataset:
+                  interpolation: str = "area", clip_range: Normalizer | None = None) -> EggDataset:
     """One dataset at ``out_dir`` from ``paths`` (see :func:`resolve_sources`).
 
     Real logs are imported (read, checked, written in the on-disk format); episodes of sim datasets are
@@ -375,19 +426,27 @@ def build_dataset(paths: Sequence[str | os.PathLike], out_dir: str | os.PathLike
     (same files, sizes, mtimes) with the same settings it is reused. The build happens in a temp folder
     renamed onto ``out_dir`` at the end, so a bad log (``DataError``) leaves nothing half-written and
     an earlier build intact. Notes about the logs' quirks are in ``dataset.notes``.
+
+    ``clip_range`` (a training normaliser; ``data.out_of_range=clip`` for held-out data): the dataset's
+    joint angles, actions, torques and tactile values are clamped to its training [min, max] whenever
+    they are read (:meth:`EggDataset.load_episode`), and a note per episode names the file and how many
+    values of each modality lay outside.
     """
     out_dir = Path(out_dir)
     sources = resolve_sources(paths)
     with _locked(out_dir):
-        return _build_dataset(sources, out_dir, int(image_size), interpolation)
+        return _build_dataset(sources, out_dir, int(image_size), interpolation, clip_range)
 
 
-def _build_dataset(sources, out_dir: Path, image_size: int, interpolation: str) -> EggDataset:
+def _build_dataset(sources, out_dir: Path, image_size: int, interpolation: str,
+                   clip_range: Normalizer | None = None) -> EggDataset:
     sig = []
     for kind, p in sources:
         sig.append([kind, str(p.resolve()), _stat(p / S.META) if kind == "sim" else _log_signature(p)])
-    fp = _fingerprint({"version": S.VERSION, "image_size": int(image_size), "interpolation": interpolation,
-                       "sources": sig})
+    key = {"version": S.VERSION, "image_size": int(image_size), "interpolation": interpolation, "sources": sig}
+    if clip_range is not None:
+        key["clip_range"] = clip_range.to_dict()
+    fp = _fingerprint(key)
     if (out_dir / S.META).is_file():
         try:
             old = read_meta(out_dir)
@@ -414,8 +473,15 @@ def _build_dataset(sources, out_dir: Path, image_size: int, interpolation: str) 
                     entry = dict(e)
                     entry.setdefault("origin", str(p.resolve()))
                     w.append_reference(src.episode_path(i), entry)
+        fields = {}
+        if clip_range is not None:  # count on the stored values, then declare the range (clipped on reading)
+            plain = EggDataset(tmp)
+            for i, entry in enumerate(plain.episodes):
+                counts = clip_sensors(plain.load_episode(i, with_features=False), clip_range)
+                notes.append(_clip_note(entry, plain.episode_path(i), counts))
+            fields[CLIP_RANGE] = clip_range.to_dict()
         w.set_fields(notes=notes, build={"fingerprint": fp, "sources": [[k, str(p.resolve())] for k, p in sources],
-                                         "image_size": int(image_size), "interpolation": interpolation})
+                                         "image_size": int(image_size), "interpolation": interpolation}, **fields)
     return EggDataset(out_dir)
 
 
@@ -425,12 +491,30 @@ def dataset_from_config(cfg, which: str = "train", root: str | os.PathLike | Non
     ``cfg.eval_dirs``) dataset of a :class:`~egg_agent.data.config.DataConfig`. It goes to
     ``<cfg.cache_dir or root or ./outputs/datasets>/<which>-<hash of the paths and settings>``.
     ``work_dir``: the returned dataset's ``cache_dir`` (storage, CAE features, normaliser), e.g. a run
-    dir, so that runs with different CAEs do not share features (default: inside the dataset)."""
+    dir, so that runs with different CAEs do not share features (default: inside the dataset).
+
+    ``cfg.out_of_range == "clip"`` (held-out data only): the held-out dataset is built with the training
+    range (min-max of ``cfg.paths`` as :meth:`EggDataset.fit_normalizer` fits it with ``cfg.norm``) and its
+    sensor values are clipped to it (:func:`build_dataset`'s ``clip_range``; notes per file), in a folder
+    of its own (``eval-<hash>-clip-<hash of the range>``)."""
     paths = list(cfg.paths if which == "train" else cfg.eval_dirs)
     if not paths:
         raise DataError(f"data.{'paths' if which == 'train' else 'eval_dirs'}: expected at least one folder, found []")
     base = Path(cfg.cache_dir) if cfg.cache_dir else Path(root) if root else Path.cwd() / "outputs" / "datasets"
     key = _fingerprint([str(Path(p).resolve()) for p in paths] + [int(cfg.image_size), str(cfg.interpolation)])
-    ds = build_dataset(paths, base / f"{which}-{key}", image_size=int(cfg.image_size),
-                       interpolation=str(cfg.interpolation))
+    clip_range, name = None, f"{which}-{key}"
+    if which == "eval" and str(getattr(cfg, "out_of_range", "keep")) == "clip":
+        clip_range = training_range(cfg, root)
+        name = f"{name}-clip-{_fingerprint(clip_range.to_dict())}"
+    ds = build_dataset(paths, base / name, image_size=int(cfg.image_size),
+                       interpolation=str(cfg.interpolation), clip_range=clip_range)
     return ds if work_dir is None else EggDataset(ds.root, cache_dir=Path(work_dir))
+
+
+def training_range(cfg, root: str | os.PathLike | None = None) -> Normalizer:
+    """The training normaliser of a :class:`~egg_agent.data.config.DataConfig`: min-max of the training
+    data (``cfg.paths``, built/opened as :func:`dataset_from_config` does) with ``cfg.norm``'s intervals --
+    the statistics the ``train`` command fits (nothing is written)."""
+    if not list(cfg.paths):
+        raise ConfigError("data.out_of_range=clip: the training range comes from data.paths, which is empty")
+    return dataset_from_config(cfg, "train", root).fit_normalizer(cfg.norm, save=False)

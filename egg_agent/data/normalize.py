@@ -3,6 +3,16 @@
 
 The statistics travel with the dataset (``meta.json``) and with every checkpoint (as plain tensors /
 JSON numbers, never pickled objects).
+
+Values outside the training range (``data.out_of_range``). The statistics come from the training data only,
+so a held-out log can hold values beyond them: the paper's real held-out log ``test_normal_4_1`` has torque
+and tactile readings that normalise to about +-2 (47% of its tactile values, 99% of the middle finger's, lie
+outside the training log's range), where the MTRNN's tanh outputs (|y| < 1) cannot follow and which the
+model never saw as inputs. ``"keep"`` (the default) normalises them linearly, beyond the target interval;
+``"clip"`` clamps them to the training [min, max] (:meth:`Normalizer.clip_raw`), i.e. the normalised values
+to the target interval [lo, hi] (:meth:`Normalizer.normalize` with ``clip=True`` is the same in normalised
+units), and the loader notes per file how many values it clipped (see
+:func:`egg_agent.data.dataset.dataset_from_config`).
 """
 
 from __future__ import annotations
@@ -50,11 +60,25 @@ class Normalizer:
         span = torch.where(const, torch.ones_like(span), span)
         return mn, span, lo, hi, const
 
-    def normalize(self, k: str, x: torch.Tensor) -> torch.Tensor:
+    def normalize(self, k: str, x: torch.Tensor, clip: bool = False) -> torch.Tensor:
+        """``x`` (raw) -> the target interval; ``clip=True`` clamps the result to [lo, hi] (values outside
+        the training range, ``data.out_of_range=clip``). The default map is affine everywhere."""
         mn, span, lo, hi, const = self._scale(k)
         mn, span, const = mn.to(x), span.to(x), const.to(x.device)
         y = lo + (hi - lo) * (x - mn) / span
-        return torch.where(const, torch.full_like(y, 0.5 * (lo + hi)), y)
+        y = torch.where(const, torch.full_like(y, 0.5 * (lo + hi)), y)
+        return y.clamp(lo, hi) if clip else y
+
+    def clip_raw(self, k: str, x: torch.Tensor) -> torch.Tensor:
+        """``x`` (raw units) clamped per dimension to the training [min, max] of modality ``k``: the
+        normalised values then lie in the target interval (the same as ``normalize(k, x, clip=True)``)."""
+        mn, mx = self.stats[k]
+        return torch.minimum(torch.maximum(x, mn.to(x)), mx.to(x))
+
+    def outside(self, k: str, x: torch.Tensor) -> torch.Tensor:
+        """Bool mask of the values of ``x`` (raw units, [..., D]) outside the training [min, max] of ``k``."""
+        mn, mx = self.stats[k]
+        return (x < mn.to(x)) | (x > mx.to(x))
 
     def denormalize(self, k: str, y: torch.Tensor) -> torch.Tensor:
         mn, span, lo, hi, const = self._scale(k)

@@ -611,8 +611,10 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     if "mtrnn" in trainer.done:
         next_step["train"] = trainer.next_step_mse(ds)
     if cfg.data.eval_dirs:
-        next_step["eval"] = trainer.next_step_mse(trainer.held_out(run_dir))
+        held = trainer.held_out(run_dir)
+        next_step["eval"] = trainer.next_step_mse(held)
         summary["eval_mse"] = next_step["eval"]["model"]
+        summary["eval_notes"] = held.notes  # e.g. how many held-out values data.out_of_range=clip clipped
     if next_step:
         summary["next_step_mse"] = next_step
     return summary
