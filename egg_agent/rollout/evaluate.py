@@ -44,7 +44,7 @@ from egg_agent.config import feedback_overrides, to_container
 from egg_agent.errors import ConfigError
 from egg_agent.logs import note
 from egg_agent.rollout.episodes import make_schedule
-from egg_agent.rollout.runner import EpisodeAccumulator, make_actor_policy, run_schedule
+from egg_agent.rollout.runner import EpisodeAccumulator, make_actor_policy, run_schedule, state_sizes
 from egg_agent.rollout.safety import SAFETY_EVENTS
 from egg_agent.training import checkpoint as ckpt_io
 
@@ -170,8 +170,7 @@ def load_for_eval(checkpoint: str, feedback: dict | None = None):
     except (KeyError, RuntimeError, ValueError) as err:
         raise ConfigError(f"{ck['path']}: cannot build the policy from this checkpoint "
                           f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
-    cell = model.mtrnn.cell
-    sizes = {"u_cf": cell.cf_size, "u_cs": cell.cs_size, "y_io": cell.io_dim}
+    sizes = state_sizes(model.mtrnn.cell)
     return ck, model_cfg, sizes
 
 

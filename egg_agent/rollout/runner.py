@@ -60,6 +60,11 @@ def make_rollout_env(schedule, env_cfg: dict | None = None, *, expert_cfg: dict 
     return TransformedEnv(base, Compose(*ts))
 
 
+def state_sizes(cell) -> dict[str, int]:
+    """The sizes of an MTRNN cell's recurrent state (what the env's primer carries between steps)."""
+    return {"u_cf": cell.cf_size, "u_cs": cell.cs_size, "y_io": cell.io_dim}
+
+
 def make_actor_policy():
     """Policy factory of actor episodes (module level: spawned workers unpickle it)."""
     return actor_policy

@@ -320,11 +320,11 @@ class Trainer:
 
         from egg_agent.rollout.episodes import VALIDATION_BASE, make_schedule
         from egg_agent.rollout.evaluate import EGG_STATE_FIELDS, egg_state_means, env_config_for, run_episodes
+        from egg_agent.rollout.runner import state_sizes
 
         sel = self.cfg.train.select
         path = self.save(stage, epoch, {"mtrnn": opt.state_dict()})
-        cell = self.model.mtrnn.cell
-        sizes = {"u_cf": cell.cf_size, "u_cs": cell.cs_size, "y_io": cell.io_dim}
+        sizes = state_sizes(self.model.mtrnn.cell)
         schedule = make_schedule(list(self.cfg.collect.ingredients), [float(h) for h in self.cfg.collect.heats],
                                  int(sel.trials), seed=int(self.cfg.seed), base=VALIDATION_BASE, mode="policy")
         acc = run_episodes(schedule, env_config_for(self.cfg, self.model_cfg),
@@ -368,6 +368,7 @@ class Trainer:
         ``<run dir>/dagger/round_<r>``; a resumed run reuses the rounds already on disk."""
         from egg_agent.rollout.dagger import dagger_rollouts
         from egg_agent.rollout.evaluate import env_config_for
+        from egg_agent.rollout.runner import state_sizes
 
         t, dg = self.cfg.train, self.cfg.train.dagger
         if int(dg.rounds) == 0:
@@ -378,8 +379,7 @@ class Trainer:
         if any(e.get("source") != "sim" for e in self.ds.episodes):
             raise ConfigError("train.dagger: DAgger needs the sim's expert; the training data are not sim demos")
         env_cfg = env_config_for(self.cfg, self.model_cfg)
-        cell = self.model.mtrnn.cell
-        sizes = {"u_cf": cell.cf_size, "u_cs": cell.cs_size, "y_io": cell.io_dim}
+        sizes = state_sizes(self.model.mtrnn.cell)
         demos = self.io_sequences(self.ds)
         rounds, history = [], self.history.setdefault("dagger_rounds", {})
         opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
