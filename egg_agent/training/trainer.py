@@ -343,7 +343,6 @@ class Trainer:
         if not best or (rate, -bad) > (best["success_rate"][-1], -best["bad_particles"][-1]):
             for k in ("epoch", "success_rate", "bad_particles"):
                 best[k] = [curve[k][-1]]
-            best["stage"] = [0.0 if stage == "mtrnn" else 1.0]
             shutil.copyfile(path, self.run_dir / "checkpoints" / ".best.pt.tmp")
             (self.run_dir / "checkpoints" / ".best.pt.tmp").replace(self.run_dir / "checkpoints" / "best.pt")
         note(f"select: {stage} epoch {epoch}: validation success {rate:.0%} (bad particles {bad:.1f}); "
@@ -383,12 +382,8 @@ class Trainer:
         demos = self.io_sequences(self.ds)
         rounds, history = [], self.history.setdefault("dagger_rounds", {})
         opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
-        start_round, epoch0, optim_state = 0, 0, None
-        r = self.resume
-        if r is not None and r["stage"] == "dagger" and "dagger" not in self.done:
-            ckpt_io.set_rng_state(r["rng"], self.gen)
-            start_round, epoch0 = divmod(int(r["epoch"]), int(dg.epochs))
-            optim_state = r["optim"]
+        epoch, optim_state = self._resume_point("dagger")
+        start_round, epoch0 = divmod(epoch, int(dg.epochs))
         if optim_state:
             opt.load_state_dict(optim_state["mtrnn"])
         for k in range(int(dg.rounds)):
