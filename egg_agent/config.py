@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
@@ -247,6 +247,13 @@ class BenchConfig:
     mtrnn_steps: int = 500
     #: repeats of the epoch timing (best of)
     mtrnn_epochs: int = 3
+    #: extra MTRNN kernels to time, each compiler flags appended to the defaults (e.g. "-march=x86-64-v3":
+    #: the AVX2 build on an AVX-512 machine); reported under mtrnn_epoch_s.by_build
+    mtrnn_builds: List[str] = field(default_factory=list)
+    #: CAE training throughput (cae_frames_per_s): image size, batch, timed steps (best of 3 rounds)
+    cae_image_size: int = 128
+    cae_batch: int = 32
+    cae_steps: int = 4
     sim: bool = True
     #: steps of the sim episode (None: the env's default episode length)
     sim_steps: Optional[int] = None
@@ -341,6 +348,11 @@ def validate(cfg: DictConfig) -> None:
     for key in ("lr", "cae_lr"):
         _check(t[key] > 0, f"train.{key}", "a positive number", t[key])
     _check(t.logger in LOGGERS, "train.logger", f"one of {list(LOGGERS)}", t.logger)
+    bc = cfg.bench
+    _check(bc.cae_image_size >= 8 and bc.cae_image_size % 8 == 0, "bench.cae_image_size",
+           "a positive multiple of 8", bc.cae_image_size)
+    _check(bc.cae_batch >= 2, "bench.cae_batch", "an integer >= 2 (the latent batch norm)", bc.cae_batch)
+    _check(bc.cae_steps >= 1, "bench.cae_steps", "a positive integer", bc.cae_steps)
     for k, v in (t.loss_weights or {}).items():
         _check(k in LOSS_WEIGHT_KEYS, "train.loss_weights", f"keys from {list(LOSS_WEIGHT_KEYS)}", k)
         _check(v >= 0, f"train.loss_weights.{k}", "a number >= 0", v)

@@ -50,7 +50,25 @@ def machine_info() -> dict:
     except OSError:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
-            "python": platform.python_version()}
+            "python": platform.python_version(), "cpu_flags": cpu_vector_flags()}
+
+
+#: The vector extensions that explain a kernel's speed (x86 and Arm names as /proc/cpuinfo spells them).
+VECTOR_FLAGS = ("sse", "sse2", "ssse3", "sse4_1", "sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512dq",
+                "avx512cd", "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16", "amx_tile", "neon", "asimd", "sve",
+                "sve2")
+
+
+def cpu_vector_flags() -> list[str]:
+    """The vector extensions this CPU reports (``machine.cpu_flags``), in :data:`VECTOR_FLAGS` order."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                have = set(line.split(":", 1)[1].split())
+                return [f for f in VECTOR_FLAGS if f in have]
+    except OSError:
+        pass
+    return []
 
 
 def _quantiles(ts_s: list[float]) -> dict:
@@ -164,17 +182,25 @@ def _epoch(cell, t_seq, impl) -> tuple[float, float, float, dict]:
 
 
 def mtrnn_epoch_s(episodes: int = 32, steps: int = 500, cfg: ModelConfig | None = None, repeats: int = 3,
-                  plain_threads: int | None = None, ours_threads: int | None = 1, plain_1thread: bool = True) -> dict:
+                  plain_threads: int | None = None, ours_threads: int | None = None, plain_1thread: bool = True,
+                  builds: list[str] | tuple = ()) -> dict:
     """One MTRNN training epoch (forward + BPTT over ``episodes`` x ``steps``, the paper's sizes by
     default: 68-dim IO, Cf 30, Cs 7), ours ("fast": :mod:`egg_agent.policy.fast.bptt`) vs the plain
     per-step nn.Linear implementation, on the same weights and data in the same process.
 
-    ``plain`` runs at ``plain_threads`` (None: the current torch setting), ours at ``ours_threads``
-    (default 1: the C kernel is single-threaded and the remaining tensor ops are too small to share);
-    ``plain_1thread`` repeats plain at one thread (it is faster than two here). Wall-clock seconds are
-    the best of ``repeats`` (``*_cpu``: process CPU seconds of that kind, less sensitive to other load on
-    the machine). ``speedup`` is relative to the faster plain variant.
+    Each runs at its best setting as a user's training would: ``ours`` at ``ours_threads`` (None: the
+    current torch setting; the C kernel splits its lane blocks between that many threads) and again at one
+    thread (``ours_1thread``); ``plain`` at ``plain_threads`` (None: the current setting) and, with
+    ``plain_1thread``, at one thread (it is faster than two here). Wall-clock seconds are the best of
+    ``repeats`` (``*_cpu``: process CPU seconds of that kind, less sensitive to other load on the machine).
+    ``speedup`` is the faster ours over the faster plain. ``build``: the compiler, flags and lane count of
+    the kernel. ``builds``: extra kernels measured at one thread, each a string of compiler flags appended
+    to the default ones (e.g. ``"-march=x86-64-v3"``: the AVX2 kernel on an AVX-512 machine), reported in
+    ``by_build`` with their speed-up over the same plain figure.
     """
+    from egg_agent.policy.fast import bptt as mtrnn_fast
+    from egg_agent.policy.fast import ckernel
+
     cfg = ModelConfig() if cfg is None else cfg
     torch.manual_seed(0)
     layout = io_layout(cfg)
@@ -189,17 +215,64 @@ def mtrnn_epoch_s(episodes: int = 32, steps: int = 500, cfg: ModelConfig | None 
 
     _epoch(cell, t_seq[:, :8], "fast")  # warm-up (builds the C kernel on first use)
     res["ours"], res["ours_cpu"], loss_f, grads_f, res["ours_threads"] = measure("fast", ours_threads, repeats)
+    res["ours_1thread"], res["ours_1thread_cpu"], _, _, _ = measure("fast", 1, repeats)
     n_plain = max(1, repeats - 1)
     res["plain"], res["plain_cpu"], loss_p, grads_p, res["plain_threads"] = measure("plain", plain_threads, n_plain)
     if plain_1thread:
         res["plain_1thread"], res["plain_1thread_cpu"], _, _, _ = measure("plain", 1, n_plain)
-    res["speedup"] = min(res["plain"], res.get("plain_1thread", res["plain"])) / res["ours"]
+    best_plain = min(res["plain"], res.get("plain_1thread", res["plain"]))
+    res["speedup"] = best_plain / min(res["ours"], res["ours_1thread"])
     res["loss_diff"] = abs(loss_f - loss_p)
     res["grad_max_abs_diff"] = max(float((grads_f[n] - grads_p[n]).abs().max()) for n in grads_p)
-    from egg_agent.policy.fast import bptt as mtrnn_fast
-
     res["kernel"] = mtrnn_fast.backend_name()
+    res["build"] = ckernel.build_info()
+    if builds and res["kernel"] == "c":
+        res["by_build"] = {}
+        for flags in builds:
+            with ckernel.using(ckernel.build(flags.split())) as lib:
+                _epoch(cell, t_seq[:, :8], "fast")
+                dt, dc, loss_b, _, _ = measure("fast", 1, repeats)
+                res["by_build"][flags] = {"ours_1thread": dt, "ours_1thread_cpu": dc, "speedup": best_plain / dt,
+                                          "loss_diff": abs(loss_b - loss_p), "build": dict(lib.build)}
     return res
+
+
+def cae_frames_per_s(image_size: int = 128, batch: int = 32, steps: int = 4, rounds: int = 3,
+                     threads: int | None = None, cfg: CAEConfig | None = None) -> dict:
+    """CAE training throughput (Eq. 1): frames per second of the trainer's own step
+    (:func:`egg_agent.training.trainer.cae_train_step` with :func:`~egg_agent.training.trainer.cae_optimizer`)
+    on random ``image_size`` frames, the best of ``rounds`` rounds of ``steps`` batches; and the same with
+    the per-parameter Adam loop the trainer used before (``frames_per_s_loop_adam``), in the same run, so
+    the ratio can be read on any machine. ``threads``: torch intra-op threads (None: the current setting)."""
+    from egg_agent.policy.cae import CAE
+    from egg_agent.training.trainer import cae_optimizer, cae_train_step
+
+    cfg = CAEConfig(image_size=image_size) if cfg is None else cfg
+    gen = torch.Generator().manual_seed(0)
+    frames = torch.randint(0, 256, (batch * steps, 3, image_size, image_size), dtype=torch.uint8, generator=gen)
+    out: dict = {"image_size": image_size, "batch": batch, "steps": steps}
+
+    def rate(make_opt) -> float:
+        torch.manual_seed(0)
+        cae = CAE(cfg, 20).train()
+        opt = make_opt(cae.parameters())
+        cae_train_step(cae, opt, frames[:batch])  # warm-up
+        best = 0.0
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            for i in range(steps):
+                cae_train_step(cae, opt, frames[i * batch:(i + 1) * batch])
+            best = max(best, batch * steps / (time.perf_counter() - t0))
+        return best
+
+    with num_threads(threads):
+        out["threads"] = torch.get_num_threads()
+        out["frames_per_s"] = rate(lambda p: cae_optimizer(p, 1e-3))
+        out["frames_per_s_loop_adam"] = rate(lambda p: torch.optim.Adam(p, lr=1e-3, foreach=False))
+    out["optimizer"] = "adam fused" if cae_optimizer([torch.nn.Parameter(torch.zeros(1))], 1e-3).defaults.get("fused") \
+        else "adam"
+    out["speedup"] = out["frames_per_s"] / out["frames_per_s_loop_adam"]
+    return out
 
 
 def write_dummy_checkpoint(path, cfg: ModelConfig | None = None, seed: int = 0) -> Path:
@@ -272,9 +345,15 @@ def run_all(quick: bool = False) -> dict:
         small = ModelConfig(cae=CAEConfig(image_size=32, fc_hidden=64), mtrnn=MTRNNConfig(cf_size=8, cs_size=3))
         return {"policy_step_ms": policy_step_ms(small, steps=10, warmup=2),
                 "mtrnn_epoch_s": mtrnn_epoch_s(episodes=4, steps=20, cfg=small, repeats=1),
+                **cae_bench_keys(cae_frames_per_s(image_size=32, batch=4, steps=1, rounds=1)),
                 "policy_peak_rss_mb": policy_peak_rss_mb(steps=10, cfg=small), "machine": machine_info()}
-    return {"policy_step_ms": policy_step_ms(), "mtrnn_epoch_s": mtrnn_epoch_s(), "policy_peak_rss_mb": policy_peak_rss_mb(),
-            "machine": machine_info()}
+    return {"policy_step_ms": policy_step_ms(), "mtrnn_epoch_s": mtrnn_epoch_s(), **cae_bench_keys(cae_frames_per_s()),
+            "policy_peak_rss_mb": policy_peak_rss_mb(), "machine": machine_info()}
+
+
+def cae_bench_keys(cae: dict) -> dict:
+    """bench.json's CAE entries: ``cae_frames_per_s`` (the number) and ``cae_train`` (how it was measured)."""
+    return {"cae_frames_per_s": cae["frames_per_s"], "cae_train": cae}
 
 
 def _rss_child_main(argv) -> None:

@@ -38,7 +38,21 @@ def markdown(b: dict) -> str:
     ]
     if "plain_1thread" in e:
         rows.append(("MTRNN epoch, plain per-step nn.Linear (1 thread)", f"{e['plain_1thread']:.3f} s", ""))
-    rows.append(("speed-up vs the faster plain variant (loss diff)", f"{e['speedup']:.1f}× ({e['loss_diff']:.1e})", ""))
+    rows.append(("MTRNN epoch, ours at 1 thread", f"{e['ours_1thread']:.3f} s", ""))
+    rows.append(("speed-up, the faster ours vs the faster plain (loss diff)", f"{e['speedup']:.1f}× ({e['loss_diff']:.1e})",
+                 "≥ 10×"))
+    if e.get("build"):
+        bd = e["build"]
+        rows.append(("MTRNN kernel build", f"{bd['compiler']}; {bd['lanes']} lanes; `{' '.join(bd['flags'])}`", ""))
+    for flags, r in (e.get("by_build") or {}).items():
+        rows.append((f"MTRNN epoch, ours built with `{flags}` ({r['build']['lanes']} lanes, 1 thread)",
+                     f"{r['ours_1thread']:.3f} s ({r['speedup']:.1f}×)", ""))
+    if "cae_train" in b:
+        ct = b["cae_train"]
+        rows.append((f"CAE training, {ct['image_size']} px, batch {ct['batch']}, {ct['optimizer']} "
+                     f"({ct['threads']} threads)", f"{ct['frames_per_s']:.0f} frames/s", ""))
+        rows.append(("CAE training, per-parameter Adam loop (the trainer's before), same run",
+                     f"{ct['frames_per_s_loop_adam']:.0f} frames/s (ours {ct['speedup']:.2f}×)", "ours ≥ 1.5×"))
     r = b["policy_peak_rss_mb"]
     rows.append((f"peak RSS: load checkpoint + {r['steps']} policy steps", f"{r['peak_rss_mb']:.0f} MB", "≤ 600 MB"))
     if b.get("sim_episode_s") is not None:
@@ -48,7 +62,9 @@ def markdown(b: dict) -> str:
         if "step_ms" in s:
             rows.append(("sim: step median / max", f"{s['step_ms']['median']:.1f} / {s['step_ms']['max']:.1f} ms",
                          "max ≤ 5× median"))
-    lines = [f"Machine: {m['cpu']}, {m['cores']} cores, torch {m['torch']} ({m['torch_threads']} threads)", "",
+    flags = ", ".join(m.get("cpu_flags") or []) or "unknown"
+    lines = [f"Machine: {m['cpu']}, {m['cores']} cores, torch {m['torch']} ({m['torch_threads']} threads); "
+             f"vector extensions: {flags}", "",
              "| benchmark | measured | target |", "|---|---|---|"]
     lines += [f"| {a} | {v} | {t} |" for a, v, t in rows]
     return "\n".join(lines) + "\n"
@@ -61,7 +77,13 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     out = {"policy_step_ms": bench_model.policy_step_ms(model_cfg, steps=int(c.policy_steps))}
     note("bench: MTRNN training epoch, ours vs plain ...")
     out["mtrnn_epoch_s"] = bench_model.mtrnn_epoch_s(episodes=int(c.mtrnn_episodes), steps=int(c.mtrnn_steps),
-                                                     cfg=model_cfg, repeats=int(c.mtrnn_epochs))
+                                                     cfg=model_cfg, repeats=int(c.mtrnn_epochs),
+                                                     builds=list(c.mtrnn_builds))
+    if out["mtrnn_epoch_s"].get("by_build") is None and c.mtrnn_builds:
+        note("note: bench.mtrnn_builds skipped: no C kernel (" + str(out["mtrnn_epoch_s"].get("kernel")) + ")")
+    note(f"bench: CAE training throughput at {c.cae_image_size} px ...")
+    out.update(bench_model.cae_bench_keys(bench_model.cae_frames_per_s(
+        image_size=int(c.cae_image_size), batch=int(c.cae_batch), steps=int(c.cae_steps))))
     note("bench: peak memory of a policy process ...")
     out["policy_peak_rss_mb"] = bench_model.policy_peak_rss_mb(steps=int(c.rss_steps), cfg=model_cfg)
     out["sim_episode_s"] = None
@@ -79,4 +101,5 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     print(md)
     return {"bench": str(run_dir / "bench.json"), "table_md": str(run_dir / "bench.md"),
             "policy_step_ms": out["policy_step_ms"]["median"], "mtrnn_speedup": out["mtrnn_epoch_s"]["speedup"],
-            "policy_peak_rss_mb": out["policy_peak_rss_mb"]["peak_rss_mb"], "sim_episode_s": out["sim_episode_s"]}
+            "policy_peak_rss_mb": out["policy_peak_rss_mb"]["peak_rss_mb"], "sim_episode_s": out["sim_episode_s"],
+            "cae_frames_per_s": out["cae_frames_per_s"]}

@@ -119,6 +119,28 @@ def demo_dataset(cfg: DictConfig) -> Path:
 # the training state, checkpointed
 
 
+def cae_optimizer(params, lr: float) -> torch.optim.Adam:
+    """Adam for a CAE (Eq. 1), the fused single-kernel update where torch has it: the same maths as the
+    per-parameter loop, which spent 43% of a 128-px training step walking the two 8,192 x 1,000 FC
+    layers' moments (docs/results.md, "CAE training speed")."""
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError):  # a torch or device without the fused CPU kernel
+        return torch.optim.Adam(params, lr=lr)
+
+
+def cae_train_step(cae, opt: torch.optim.Optimizer, frames: torch.Tensor) -> float:
+    """One Adam step of Eq. 1 (MSE, mean instead of sum) on a batch of frames (uint8 or [0, 1] floats);
+    returns the batch loss."""
+    x = to_unit_float(frames)
+    recon, _ = cae(x)
+    loss = torch.nn.functional.mse_loss(recon, x)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    opt.step()
+    return float(loss.detach())
+
+
 def cae_batches(n: int, batch_size: int) -> list[tuple[int, int]]:
     """``[(start, stop), ...]`` covering ``range(n)`` in batches of ``batch_size``; a last batch of a single
     frame is merged into the one before (the CAE's latent batch norm cannot train on one sample)."""
@@ -188,7 +210,7 @@ class Trainer:
         if n_epoch < 2 and self.model_cfg.cae.latent_norm == "batch":
             raise ConfigError(f"train.cae_frame_stride: {t.cae_frame_stride} leaves {n_epoch} frame per CAE epoch; "
                               "the latent batch norm (model.cae.latent_norm=batch) needs at least 2")
-        opts = {v: torch.optim.Adam(self.model.caes[v].parameters(), lr=t.cae_lr) for v in views}
+        opts = {v: cae_optimizer(self.model.caes[v].parameters(), t.cae_lr) for v in views}
         start, optim_state = self._resume_point("cae")
         if optim_state:
             for v in views:
@@ -204,13 +226,7 @@ class Trainer:
                 perm = perm[:per_epoch[v]]  # this epoch's 1/k of the frames
                 total = 0.0
                 for i, j in cae_batches(perm.shape[0], t.cae_batch_size):
-                    x = to_unit_float(X[perm[i:j]])
-                    recon, _ = cae(x)
-                    loss = torch.nn.functional.mse_loss(recon, x)  # Eq. 1 (mean instead of sum)
-                    opts[v].zero_grad(set_to_none=True)
-                    loss.backward()
-                    opts[v].step()
-                    total += float(loss.detach()) * x.shape[0]
+                    total += cae_train_step(cae, opts[v], X[perm[i:j]]) * (j - i)
                 metrics[v] = total / perm.shape[0]
             self.epochs["cae"] = epoch + 1
             if (epoch + 1) % log_every == 0 or epoch + 1 == t.cae_epochs:

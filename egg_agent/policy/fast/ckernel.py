@@ -3,9 +3,14 @@
 The MTRNN's matrices are tiny (68 x 98 at most) and every step depends on the previous one, so a Python
 loop is dominated by per-op overhead (~5 us per torch op here). This kernel runs the loops in C:
 
-- batch in lanes: 16 episodes are processed together, one per vector lane (GCC/Clang vector
-  extensions), so matrix-vector products are broadcast-FMAs into register accumulators and the
-  softmax over the IO dims needs no horizontal reductions;
+- batch in lanes: as many episodes as the widest native vector holds (16 with AVX-512, 8 with AVX2,
+  4 with SSE/NEON) are processed together, one per vector lane (GCC/Clang vector extensions), so
+  matrix-vector products are broadcast-FMAs into register accumulators and the softmax over the IO
+  dims needs no horizontal reductions. (A 16-lane vector on an AVX2 machine is split into two
+  registers per value and the tiles spill: 4.7x slower, the cause of a 2x "speed-up" there);
+- blocks of lanes are independent: they are split between threads (torch's intra-op setting; the
+  call releases the GIL), each block with its own weight-gradient accumulators summed in a fixed order,
+  so results do not depend on the thread count;
 - forward: Eqs. 2-10 per step, storing the activations BPTT needs;
 - backward: the input-gradient recursion, with every weight gradient (a sum over steps of outer
   products) folded into lane-wise accumulators once per 16-step chunk; no per-step tensors leave C.
@@ -14,7 +19,8 @@ exp/tanh/sigmoid use branch-free Cephes expf/tanhf formulas (~1-2 ulp) so they v
 flushed inside the kernel. It is plain C (no Python or torch headers), compiled with the system C
 compiler on first use (< 1 s) into ``$EGG_AGENT_CACHE_DIR`` or ``~/.cache/egg_agent/kernels`` (temp dir
 if unwritable; the file name hashes source, flags and CPU flags; written atomically) and called through
-ctypes on the tensors' memory. Without a compiler, on a failed build, or with
+ctypes on the tensors' memory. ``$EGG_AGENT_MTRNN_CFLAGS`` appends flags (``-march=x86-64-v3``: the AVX2
+build on an AVX-512 machine); :func:`build_info` says what built the kernel in use (``bench`` records it). Without a compiler, on a failed build, or with
 ``EGG_AGENT_MTRNN_KERNEL=python``, :mod:`egg_agent.policy.fast.bptt` uses its torch implementation (same results).
 """
 
@@ -28,6 +34,8 @@ import subprocess
 import sys
 import tempfile
 import threading
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -45,11 +53,23 @@ C_SOURCE = r"""
 #define FTZ_END
 #endif
 
-/* Batch-in-lanes layout: LB = 16 episode rows are processed together in one vector (GCC/Clang vector
-   extensions: one AVX-512 register, two AVX2 or four SSE/NEON registers). A quantity of N dims is
-   stored as vf[N] (dim-major, lane = episode row), so matrix-vector products are broadcast-FMAs into
-   register accumulators and the softmax over the IO dims needs no horizontal reductions. */
+/* Batch-in-lanes layout: LB episode rows are processed together in one vector of the machine's
+   native width (GCC/Clang vector extensions): 16 floats with AVX-512, 8 with AVX/AVX2, 4 with SSE/NEON.
+   A wider vector than the registers is split by the compiler into several registers, which multiplies
+   the register pressure of the tiles below and spills them to the stack (16 lanes on an AVX2 machine
+   ran 4.7x slower than 8). A quantity of N dims is stored as vf[N] (dim-major, lane = episode row), so
+   matrix-vector products are broadcast-FMAs into register accumulators and the softmax over the IO dims
+   needs no horizontal reductions. */
+#ifndef LB
+#if defined(__AVX512F__)
 #define LB 16
+#elif defined(__AVX__)
+#define LB 8
+#else
+#define LB 4
+#endif
+#endif
+int mtrnn_lanes(void) { return LB; }
 typedef float vf __attribute__((vector_size(4 * LB)));
 typedef int32_t vi __attribute__((vector_size(4 * LB)));
 
@@ -87,28 +107,26 @@ static inline vf v_tanh(vf x) {
 
 static inline vf v_sigmoid(vf x) { return 1.0f / (1.0f + v_exp(-x)); }
 
-/* y[j] (+)= bias[j] + sum_k W[j][k] x[k]   for j < N; W row-major with row stride ldw */
+/* y[j] (+)= bias[j] + sum_k W[j][k] x[k]   for j < N; W row-major with row stride ldw.
+   Eight outputs at a time: eight independent FMA chains hide the FMA latency (4 cycles, 2 pipes) and
+   each x[k] load feeds eight FMAs; then blocks of four and single rows for the remainder. */
+#define MV_ROWS(R)                                                                                    \
+    for (; j + R <= N; j += R) {                                                                      \
+        const float *w = W + (long)j * ldw;                                                           \
+        vf a[R];                                                                                      \
+        for (int r = 0; r < R; r++) a[r] = (add ? y[j + r] : (vf){0}) + (bias ? bias[j + r] : 0.0f); \
+        for (int k = 0; k < K; k++) {                                                                 \
+            const vf xk = x[k];                                                                       \
+            for (int r = 0; r < R; r++) a[r] += w[(long)r * ldw + k] * xk;                            \
+        }                                                                                             \
+        for (int r = 0; r < R; r++) y[j + r] = a[r];                                                  \
+    }
 static void mv(vf *restrict y, const float *restrict W, int ldw, const float *restrict bias,
                const vf *restrict x, int N, int K, int add) {
     int j = 0;
-    for (; j + 4 <= N; j += 4) {  /* four outputs at a time: each x[k] load feeds four FMAs */
-        const float *w0 = W + (long)j * ldw, *w1 = w0 + ldw, *w2 = w1 + ldw, *w3 = w2 + ldw;
-        vf a0 = (vf){0}, a1 = (vf){0}, a2 = (vf){0}, a3 = (vf){0};
-        if (add) { a0 = y[j]; a1 = y[j + 1]; a2 = y[j + 2]; a3 = y[j + 3]; }
-        if (bias) { a0 += bias[j]; a1 += bias[j + 1]; a2 += bias[j + 2]; a3 += bias[j + 3]; }
-        for (int k = 0; k < K; k++) {
-            const vf xk = x[k];
-            a0 += w0[k] * xk; a1 += w1[k] * xk; a2 += w2[k] * xk; a3 += w3[k] * xk;
-        }
-        y[j] = a0; y[j + 1] = a1; y[j + 2] = a2; y[j + 3] = a3;
-    }
-    for (; j < N; j++) {
-        const float *w0 = W + (long)j * ldw;
-        vf a0 = add ? y[j] : (vf){0};
-        if (bias) a0 += bias[j];
-        for (int k = 0; k < K; k++) a0 += w0[k] * x[k];
-        y[j] = a0;
-    }
+    MV_ROWS(8)
+    MV_ROWS(4)
+    MV_ROWS(1)
 }
 
 /* rows (b, t) of a [B][T][N] tensor <-> vf[N] for the rows b = nb*LB .. nb*LB + LB - 1 (missing: zeros) */
@@ -132,21 +150,25 @@ static void store_rows(float *dst, const vf *src, int N, int nb, int B, long str
 }
 
 /* acc[j][k] += sum_c G[c][j] * V[c][k] over nc stored steps (lane-wise; the caller sums the lanes).
-   G, V: nc vectors with strides gs, vs (in vf). 2 x 2 register tiles: 4 loads feed 4 FMAs. */
+   G, V: nc vectors with strides gs, vs (in vf). 2 x 4 register tiles: 6 loads feed 8 independent FMA
+   chains (14 of AVX2's 16 vector registers); remainders in 2 x 1 and 1 x 1. */
 static void chunk_acc(vf *restrict acc, const vf *restrict G, int gs, const vf *restrict V, int vs,
                       int N, int K, int nc) {
     int j = 0;
     for (; j + 2 <= N; j += 2) {
         vf *r0 = acc + (long)j * K, *r1 = r0 + K;
         int k = 0;
-        for (; k + 2 <= K; k += 2) {
-            vf a00 = r0[k], a01 = r0[k + 1], a10 = r1[k], a11 = r1[k + 1];
+        for (; k + 4 <= K; k += 4) {
+            vf a00 = r0[k], a01 = r0[k + 1], a02 = r0[k + 2], a03 = r0[k + 3];
+            vf a10 = r1[k], a11 = r1[k + 1], a12 = r1[k + 2], a13 = r1[k + 3];
             for (int c = 0; c < nc; c++) {
-                const vf *g = G + (long)c * gs, *v = V + (long)c * vs;
-                const vf g0 = g[j], g1 = g[j + 1], v0 = v[k], v1 = v[k + 1];
-                a00 += g0 * v0; a01 += g0 * v1; a10 += g1 * v0; a11 += g1 * v1;
+                const vf *g = G + (long)c * gs, *v = V + (long)c * vs + k;
+                const vf g0 = g[j], g1 = g[j + 1], v0 = v[0], v1 = v[1], v2 = v[2], v3 = v[3];
+                a00 += g0 * v0; a01 += g0 * v1; a02 += g0 * v2; a03 += g0 * v3;
+                a10 += g1 * v0; a11 += g1 * v1; a12 += g1 * v2; a13 += g1 * v3;
             }
-            r0[k] = a00; r0[k + 1] = a01; r1[k] = a10; r1[k + 1] = a11;
+            r0[k] = a00; r0[k + 1] = a01; r0[k + 2] = a02; r0[k + 3] = a03;
+            r1[k] = a10; r1[k + 1] = a11; r1[k + 2] = a12; r1[k + 3] = a13;
         }
         for (; k < K; k++) {
             vf a0 = r0[k], a1 = r1[k];
@@ -167,12 +189,13 @@ static void chunk_acc(vf *restrict acc, const vf *restrict G, int gs, const vf *
     }
 }
 
-/* Forward over all steps, one block of LB episode rows at a time (blocks are independent).
+/* Forward over all steps, one block of LB episode rows at a time: blocks nb0 .. nb1 - 1 of the NB
+   (blocks are independent, so the caller may run disjoint block ranges in parallel threads).
    Tin, YU: [B][T][D] (row-major, as the caller holds them). Stored activations for the backward pass,
    blocked [T][NB][N] vf: X, YL, S, A, Y (N = D) and Hs (N = H = CF + CS, h = [y_Cf, y_Cs]).
    Packed weights ([out][in]): Wa [D][D+CF] = W_A over [x_IO, x_Cf]; Wcf [CF][D+H] = [W_CfIO, W_CfCf, W_CfCs];
    Wcs [CS][H] = [W_CsCf, W_CsCs]; Wio [D][CF] = W_IOCf. bcf, bcs: the summed biases of those rows. */
-void mtrnn_forward(int B, int T, int D, int CF, int CS, int att,
+void mtrnn_forward(int B, int T, int D, int CF, int CS, int att, int nb0, int nb1,
                    const float *Tin, const float *alpha, float dec_f, float rate_f, float dec_s, float rate_s,
                    const float *Wa, const float *bA, const float *Wcf, const float *bcf,
                    const float *Wcs, const float *bcs, const float *Wio, const float *bio,
@@ -181,7 +204,7 @@ void mtrnn_forward(int B, int T, int D, int CF, int CS, int att,
     const int H = CF + CS, NB = (B + LB - 1) / LB;
     const long rs = (long)T * D;
     vf xin[D + CF], gin[D + H], u[H], p[H], l[D], yo[D], tin[D];
-    for (int nb = 0; nb < NB; nb++) {
+    for (int nb = nb0; nb < nb1; nb++) {
         for (int i = 0; i < H; i++) u[i] = (vf){0};
         for (int i = 0; i < D + H; i++) gin[i] = (vf){0};   /* gin = [g; h_prev] */
         for (int i = 0; i < D + CF; i++) xin[i] = (vf){0};  /* xin = [x; h_prev_cf] */
@@ -231,16 +254,18 @@ void mtrnn_forward(int B, int T, int D, int CF, int CS, int att,
 
 /* BPTT: the input-gradient recursion over t. The weight gradients are sums over steps of outer
    products (gradient x layer input); the vectors of CH consecutive steps are kept in a small ring and
-   folded into lane-wise accumulators once per chunk (the caller sums the LB lanes): dWa [D][D+CF], dbA [D],
-   dWcf [CF][D+H], dbcf [CF], dWcs [CS][H], dbcs [CS], dWio [D][CF], dbio [D] (vf, zero-initialised).
+   folded into lane-wise accumulators once per chunk, one set per block so that the result does not
+   depend on how blocks are split between threads (the caller sums blocks and lanes): dWa [NB][D][D+CF],
+   dbA [NB][D], dWcf [NB][CF][D+H], dbcf [NB][CF], dWcs [NB][CS][H], dbcs [NB][CS], dWio [NB][D][CF],
+   dbio [NB][D] (vf, zero-initialised). Blocks nb0 .. nb1 - 1 are processed.
    GYU: dE/dy_IO [B][T][D]; GXU (optional, may be 0): dE/dx_IO [B][T][D].
    Transposed packed weights: WaT [D+CF][D], WcfT [D+H][CF], WcsT [H][CS], WioT [CF][D]. */
 #define CH 16
-void mtrnn_backward(int B, int T, int D, int CF, int CS, int att,
+void mtrnn_backward(int B, int T, int D, int CF, int CS, int att, int nb0, int nb1,
                     const float *GYU, const float *alpha, float dec_f, float rate_f, float dec_s, float rate_s,
                     const float *WaT, const float *WcfT, const float *WcsT, const float *WioT,
                     const vf *X, const vf *Hs, const vf *YL, const vf *S, const vf *A, const vf *Y,
-                    vf *dWa, vf *dbA, vf *dWcf, vf *dbcf, vf *dWcs, vf *dbcs, vf *dWio, vf *dbio, float *GXU) {
+                    vf *dWa0, vf *dbA0, vf *dWcf0, vf *dbcf0, vf *dWcs0, vf *dbcs0, vf *dWio0, vf *dbio0, float *GXU) {
     FTZ_BEGIN
     const int H = CF + CS, NB = (B + LB - 1) / LB, DX = D + CF, DG = D + H;
     const long rs = (long)T * D;
@@ -248,7 +273,10 @@ void mtrnn_backward(int B, int T, int D, int CF, int CS, int att,
     /* ring of the last CH steps: gradients (go, gl, gp) and layer inputs (xin = [x; h_prev_cf],
        gin = [A*x; h_prev], h) */
     vf r_go[CH * D], r_gl[CH * D], r_gp[CH * H], r_xin[CH * DX], r_gin[CH * DG], r_h[CH * CF];
-    for (int nb = 0; nb < NB; nb++) {
+    for (int nb = nb0; nb < nb1; nb++) {
+        vf *dWa = dWa0 + (long)nb * D * DX, *dbA = dbA0 + (long)nb * D, *dWcf = dWcf0 + (long)nb * CF * DG;
+        vf *dbcf = dbcf0 + (long)nb * CF, *dWcs = dWcs0 + (long)nb * CS * H, *dbcs = dbcs0 + (long)nb * CS;
+        vf *dWio = dWio0 + (long)nb * D * CF, *dbio = dbio0 + (long)nb * D;
         vf *gx = gx_a, *gxn = gx_b;
         const vf *gln = 0, *gpn = 0;
         int c = 0;
@@ -370,12 +398,22 @@ def _compile(cc: str, flags: list[str]) -> Path:
     raise RuntimeError("; ".join(errors))
 
 
-def _build() -> ctypes.CDLL:
+def extra_flags() -> list[str]:
+    """Compiler flags appended from ``$EGG_AGENT_MTRNN_CFLAGS`` (e.g. ``-march=x86-64-v3`` builds the AVX2
+    kernel on an AVX-512 machine, ``-DLB=8`` forces the lane count)."""
+    return os.environ.get("EGG_AGENT_MTRNN_CFLAGS", "").split()
+
+
+def build(extra: list[str] | None = None) -> ctypes.CDLL:
+    """Compile (or reuse from the cache) and load the kernel with ``extra`` flags after the defaults; raises
+    RuntimeError when it cannot. ``lib.lanes`` is its vector width in episodes, ``lib.build`` what built it."""
     cc = _compiler()
     if cc is None:
         raise RuntimeError("no C compiler (cc/gcc/clang) on PATH")
+    extra = extra_flags() if extra is None else list(extra)
     errors = []
     for flags in _FLAG_SETS:
+        flags = [*flags, *extra]
         try:
             lib = ctypes.CDLL(str(_compile(cc, flags)))
             break
@@ -384,11 +422,23 @@ def _build() -> ctypes.CDLL:
     else:
         raise RuntimeError("; ".join(errors))
     i, f, p = ctypes.c_int, ctypes.c_float, ctypes.c_void_p
-    lib.mtrnn_forward.argtypes = [i] * 6 + [p, p, f, f, f, f] + [p] * 8 + [p] * 7
+    lib.mtrnn_forward.argtypes = [i] * 8 + [p, p, f, f, f, f] + [p] * 8 + [p] * 7
     lib.mtrnn_forward.restype = None
-    lib.mtrnn_backward.argtypes = [i] * 6 + [p, p, f, f, f, f] + [p] * 4 + [p] * 6 + [p] * 8 + [p]
+    lib.mtrnn_backward.argtypes = [i] * 8 + [p, p, f, f, f, f] + [p] * 4 + [p] * 6 + [p] * 8 + [p]
     lib.mtrnn_backward.restype = None
+    lib.mtrnn_lanes.argtypes, lib.mtrnn_lanes.restype = [], i
+    lib.lanes = int(lib.mtrnn_lanes())
+    lib.build = {"compiler": _compiler_version(cc), "flags": [f_ for f_ in flags if f_ not in ("-fPIC", "-shared")],
+                 "lanes": lib.lanes}
     return lib
+
+
+def _compiler_version(cc: str) -> str:
+    try:
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
+        return out.splitlines()[0].strip() if out else cc
+    except (OSError, subprocess.SubprocessError):
+        return cc
 
 
 def get_lib() -> ctypes.CDLL | None:
@@ -401,17 +451,60 @@ def get_lib() -> ctypes.CDLL | None:
     with _lock:
         if _lib is None and _error is None:
             try:
-                _lib = _build()
+                _lib = build()
             except Exception as err:  # noqa: BLE001 - any failure means: use the torch fallback
                 _error = f"{type(err).__name__}: {err}"
     return _lib
+
+
+@contextmanager
+def using(lib: ctypes.CDLL):
+    """Run the fused BPTT on ``lib`` (a kernel from :func:`build`) inside the block (``bench``'s extra builds)."""
+    global _lib, _error
+    with _lock:
+        saved = _lib, _error
+        _lib, _error = lib, None
+    try:
+        yield lib
+    finally:
+        with _lock:
+            _lib, _error = saved
+
+
+def build_info() -> dict | None:
+    """What built the kernel in use: compiler, flags, lanes (None without a kernel)."""
+    lib = get_lib()
+    return None if lib is None else dict(lib.build)
 
 
 def error() -> str | None:
     return _error
 
 
-LANES = 16  # LB in the C source
+_pool: tuple[int, ThreadPoolExecutor] | None = None  # (pid, pool)
+
+
+def _threads(nb: int, threads: int | None) -> int:
+    """Worker threads for ``nb`` blocks: ``threads`` (None: torch's intra-op setting), at most one per block."""
+    n = torch.get_num_threads() if threads is None else int(threads)
+    return max(1, min(n, nb))
+
+
+def _run_blocks(fn, nb: int, threads: int | None) -> None:
+    """``fn(nb0, nb1)`` over the blocks 0 .. nb - 1, split into contiguous ranges, one per thread (ctypes
+    releases the GIL during the call, so the ranges run in parallel)."""
+    global _pool
+    n = _threads(nb, threads)
+    if n == 1:
+        fn(0, nb)
+        return
+    with _lock:  # a new pool after a fork: the parent's threads do not exist in the child
+        if _pool is None or _pool[0] != os.getpid() or _pool[1]._max_workers < n:
+            _pool = (os.getpid(), ThreadPoolExecutor(max_workers=max(n, os.cpu_count() or 1),
+                                                     thread_name_prefix="mtrnn-kernel"))
+    cuts = [round(i * nb / n) for i in range(n + 1)]
+    for fut in [_pool[1].submit(fn, a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]:
+        fut.result()
 
 
 def _ptr(t: torch.Tensor) -> int:
@@ -434,39 +527,44 @@ def pack_weights(w: dict, attention: bool) -> dict:
             "wioT": wio.t().contiguous(), "d": d}
 
 
-def forward(lib, t_seq, alpha, dec_f, rate_f, dec_s, rate_s, pw: dict, cf: int, cs: int, attention: bool):
-    """Forward loop on T [B, T, D]. Returns ``(y_IO [B, T, D], blocked activations for backward)``."""
+def forward(lib, t_seq, alpha, dec_f, rate_f, dec_s, rate_s, pw: dict, cf: int, cs: int, attention: bool,
+            threads: int | None = None):
+    """Forward loop on T [B, T, D]. Returns ``(y_IO [B, T, D], blocked activations for backward)``.
+    The blocks of ``lib.lanes`` episodes are split between ``threads`` threads (None: torch's setting)."""
     b, steps, d = t_seq.shape
-    nb = -(-b // LANES)
+    lanes = lib.lanes
+    nb = -(-b // lanes)
     e = lambda *s: torch.empty(*s, dtype=torch.float32)  # noqa: E731
-    x, hs, y = e(steps, nb, d, LANES), e(steps, nb, cf + cs, LANES), e(steps, nb, d, LANES)
-    yl, s, a = (e(steps, nb, d, LANES) for _ in range(3)) if attention else (e(16), e(16), e(16))
+    x, hs, y = e(steps, nb, d, lanes), e(steps, nb, cf + cs, lanes), e(steps, nb, d, lanes)
+    yl, s, a = (e(steps, nb, d, lanes) for _ in range(3)) if attention else (e(16), e(16), e(16))
     y_out = e(b, steps, d)
     # contiguous copies bound to names: a temporary would be freed before the kernel reads it
     t_seq, alpha = t_seq.contiguous(), alpha.contiguous()
-    lib.mtrnn_forward(b, steps, d, cf, cs, int(attention), _ptr(t_seq), _ptr(alpha),
-                      dec_f, rate_f, dec_s, rate_s,
-                      *[_ptr(pw[k]) for k in ("wa", "ba", "wcf", "bcf", "wcs", "bcs", "wio", "bio")],
-                      *[_ptr(k) for k in (x, hs, yl, s, a, y, y_out)])
+    ptrs = [_ptr(t_seq), _ptr(alpha), dec_f, rate_f, dec_s, rate_s,
+            *[_ptr(pw[k]) for k in ("wa", "ba", "wcf", "bcf", "wcs", "bcs", "wio", "bio")],
+            *[_ptr(k) for k in (x, hs, yl, s, a, y, y_out)]]
+    _run_blocks(lambda nb0, nb1: lib.mtrnn_forward(b, steps, d, cf, cs, int(attention), nb0, nb1, *ptrs), nb, threads)
     return y_out, {"x": x, "h": hs, "yl": yl, "s": s, "a": a, "y": y}
 
 
 def backward(lib, g_y, alpha, dec_f, rate_f, dec_s, rate_s, pw: dict, blk: dict, cf: int, cs: int, attention: bool,
-             want_gx: bool = False):
+             want_gx: bool = False, threads: int | None = None):
     """BPTT for dE/dy_IO [B, T, D]. Returns the packed weight gradients {"wa", "ba", "wcf", "bcf", "wcs",
-    "bcs", "wio", "bio"} and, with ``want_gx``, dE/dx_IO [B, T, D] as "gx"."""
+    "bcs", "wio", "bio"} and, with ``want_gx``, dE/dx_IO [B, T, D] as "gx". Each block accumulates its
+    own weight gradients (summed here in a fixed order), so the result does not depend on ``threads``."""
     b, steps, d = g_y.shape
-    h = cf + cs
-    z = lambda *s: torch.zeros(*s, LANES, dtype=torch.float32)  # noqa: E731
+    h, lanes = cf + cs, lib.lanes
+    nb = -(-b // lanes)
+    z = lambda *s: torch.zeros(nb, *s, lanes, dtype=torch.float32)  # noqa: E731
     acc = {"wa": z(d, d + cf) if attention else z(1), "ba": z(d) if attention else z(1), "wcf": z(cf, d + h), "bcf": z(cf),
            "wcs": z(cs, h), "bcs": z(cs), "wio": z(d, cf), "bio": z(d)}
     gx = torch.empty(b, steps, d, dtype=torch.float32) if want_gx else None
     g_y, alpha = g_y.contiguous(), alpha.contiguous()  # (bound to names: see forward)
-    lib.mtrnn_backward(b, steps, d, cf, cs, int(attention), _ptr(g_y), _ptr(alpha),
-                       dec_f, rate_f, dec_s, rate_s, *[_ptr(pw[k]) for k in ("waT", "wcfT", "wcsT", "wioT")],
-                       *[_ptr(blk[k]) for k in ("x", "h", "yl", "s", "a", "y")],
-                       *[_ptr(acc[k]) for k in ("wa", "ba", "wcf", "bcf", "wcs", "bcs", "wio", "bio")],
-                       _ptr(gx) if gx is not None else None)
-    out = {k: v.sum(-1) for k, v in acc.items()}
+    ptrs = [_ptr(g_y), _ptr(alpha), dec_f, rate_f, dec_s, rate_s, *[_ptr(pw[k]) for k in ("waT", "wcfT", "wcsT", "wioT")],
+            *[_ptr(blk[k]) for k in ("x", "h", "yl", "s", "a", "y")],
+            *[_ptr(acc[k]) for k in ("wa", "ba", "wcf", "bcf", "wcs", "bcs", "wio", "bio")],
+            _ptr(gx) if gx is not None else None]
+    _run_blocks(lambda nb0, nb1: lib.mtrnn_backward(b, steps, d, cf, cs, int(attention), nb0, nb1, *ptrs), nb, threads)
+    out = {k: v.sum(-1).sum(0) for k, v in acc.items()}
     out["gx"] = gx
     return out
