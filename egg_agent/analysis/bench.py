@@ -252,23 +252,27 @@ def cae_frames_per_s(image_size: int = 128, batch: int = 32, steps: int = 4, rou
     frames = torch.randint(0, 256, (batch * steps, 3, image_size, image_size), dtype=torch.uint8, generator=gen)
     out: dict = {"image_size": image_size, "batch": batch, "steps": steps}
 
-    def rate(make_opt) -> float:
+    def make(make_opt):
         torch.manual_seed(0)
         cae = CAE(cfg, 20).train()
         opt = make_opt(cae.parameters())
         cae_train_step(cae, opt, frames[:batch])  # warm-up
-        best = 0.0
-        for _ in range(rounds):
-            t0 = time.perf_counter()
-            for i in range(steps):
-                cae_train_step(cae, opt, frames[i * batch:(i + 1) * batch])
-            best = max(best, batch * steps / (time.perf_counter() - t0))
-        return best
+        return cae, opt
+
+    def one_round(cae, opt) -> float:
+        t0 = time.perf_counter()
+        for i in range(steps):
+            cae_train_step(cae, opt, frames[i * batch:(i + 1) * batch])
+        return batch * steps / (time.perf_counter() - t0)
 
     with num_threads(threads):
         out["threads"] = torch.get_num_threads()
-        out["frames_per_s"] = rate(lambda p: cae_optimizer(p, 1e-3))
-        out["frames_per_s_loop_adam"] = rate(lambda p: torch.optim.Adam(p, lr=1e-3, foreach=False))
+        ours, loop = make(lambda p: cae_optimizer(p, 1e-3)), make(lambda p: torch.optim.Adam(p, lr=1e-3, foreach=False))
+        rates: dict = {"frames_per_s": [], "frames_per_s_loop_adam": []}
+        for _ in range(rounds):  # alternating, so a change in the machine's load hits both alike
+            rates["frames_per_s"].append(one_round(*ours))
+            rates["frames_per_s_loop_adam"].append(one_round(*loop))
+        out.update({k: max(v) for k, v in rates.items()})
     out["optimizer"] = "adam fused" if cae_optimizer([torch.nn.Parameter(torch.zeros(1))], 1e-3).defaults.get("fused") \
         else "adam"
     out["speedup"] = out["frames_per_s"] / out["frames_per_s_loop_adam"]
