@@ -75,6 +75,11 @@ class TrainConfig:
     #: std of Gaussian noise added to the MTRNN's inputs T[t] in training (normalised units; 0 = off), the
     #: targets T[t+1] stay clean: a policy that has seen perturbed inputs drifts less in closed loop
     input_noise: float = 0.0
+    #: masked-modality training (not in the paper; {} = off; issue 20): modality -> probability that a
+    #: training sequence (a minibatch row: a whole episode, or a slice with data.slice_len) has that whole
+    #: modality of its inputs T[t] dropped (set to 0 in normalised units, as the ``zero`` sensor fault of
+    #: ``eval.faults`` does); keys image_whole, image_trimmed, torque, tactile, motor; the targets stay clean
+    modality_dropout: dict[str, float] = field(default_factory=dict)
     #: what the motor part of the target T[t+1] is: "action" (the joint command sent at step t: the sim
     #: expert's targets; in the paper's real logs the next step's angles, so the same as "joint_angle"
     #: there) or "joint_angle" (the measured angles at t+1, Eq. 11 read literally). The policy's motor
@@ -221,6 +226,19 @@ class EvalConfig:
     #: the relabeller's check (DAgger): the policy drives the first N steps, then a scripted expert synced to
     #: the arm's actual state takes over for the rest of the episode (null: off)
     takeover_step: Optional[int] = None
+    #: sensor faults on what the policy reads (not in the paper, issue 20; [] = none): a list of
+    #: ``{modality, kind, start, duration, std, delay, region}`` (egg_agent/rollout/faults.py: modality
+    #: image_whole|image_trimmed|torque|tactile|motor; kind zero|freeze|noise|delay|occlude; start 0, duration
+    #: null = to the end, std (noise, normalised units), delay 1 (steps), region [0.25, 0.75, 0.25, 0.75]
+    #: (occlude: [row0, row1, col0, col1] fractions of the frame) by default), all applied in every policy
+    #: episode; the run is labelled ``<experiment>@faults(<label>)`` and ``report`` puts it in the robustness
+    #: table. Baselines (expert / random / hold) ignore them. Checked by faults.parse_faults (one-line
+    #: errors naming ``eval.faults[i].field``)
+    faults: list[Any] = field(default_factory=list)
+    #: per-step scene measures in the episode arrays, for the where-the-attention-goes figure (Fig. 9):
+    #: ``pan_occlusion`` (the fraction of the pan the arm and turner hide in the head camera; a segmentation
+    #: render per step, docs/sim.md) and ``doneness`` (the mean doneness of the egg); off: nothing extra runs
+    scene_measures: bool = False
 
 
 @dataclass
@@ -344,6 +362,13 @@ def validate(cfg: DictConfig) -> None:
     for k, v in (t.loss_weights or {}).items():
         _check(k in LOSS_WEIGHT_KEYS, "train.loss_weights", f"keys from {list(LOSS_WEIGHT_KEYS)}", k)
         _check(v >= 0, f"train.loss_weights.{k}", "a number >= 0", v)
+    from egg_agent.policy.config import MODALITY_ORDER
+
+    for k, v in (t.modality_dropout or {}).items():
+        _check(k in MODALITY_ORDER, "train.modality_dropout", f"keys from {MODALITY_ORDER}", k)
+        _check(not isinstance(v, bool) and 0.0 <= v <= 1.0, f"train.modality_dropout.{k}", "a probability in [0, 1]", v)
+        _check(k in cfg.model.modalities, f"train.modality_dropout.{k}",
+               f"a modality of the model (model.modalities: {list(cfg.model.modalities)})", k)
     dg = t.dagger
     _check(dg.rounds >= 0, "train.dagger.rounds", "an integer >= 0 (0: off)", dg.rounds)
     _check(len(dg.beta) >= 1 and all(0.0 <= b <= 1.0 for b in dg.beta), "train.dagger.beta",
@@ -371,6 +396,9 @@ def validate(cfg: DictConfig) -> None:
            e.checkpoint_choice)
     _check(e.takeover_step is None or e.takeover_step >= 0, "eval.takeover_step", "an integer >= 0 or null",
            e.takeover_step)
+    from egg_agent.rollout.faults import parse_faults
+
+    parse_faults(e.faults)
     for k, v in feedback_overrides(e).items():
         _check(0.0 <= v <= 1.0, f"eval.feedback.{k}", "a number in [0, 1] or null (the checkpoint's rate)", v)
     validate_model(cfg.model)

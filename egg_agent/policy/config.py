@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
 from egg_agent.errors import ConfigError
+from egg_agent.policy.attention import ATTENTION_KINDS
 
 #: IO modalities in the order they appear in T[t] (Eq. 5: image features, torque, tactile, motor).
 MODALITY_ORDER = ["image_whole", "image_trimmed", "torque", "tactile", "motor"]
@@ -82,6 +83,12 @@ class ModelConfig:
     #: ablation; 0.504 (about sigmoid(1/68), the mean of Eq. 4's A over 68 IO dims) keeps the gate's scale
     #: and removes only its modulation (``const_attention_high_cpu``). Must be 1.0 with attention on.
     fixed_attention: float = 1.0
+    #: The gate's form with ``attention: true`` (egg_agent/policy/attention.py; issue 20): "paper" (Eq. 4,
+    #: sigmoid(softmax(tanh(u_A))) over the IO dims), "scaled_softmax" (D * softmax(tanh(u_A)): mean 1),
+    #: "sigmoid" (sigmoid(u_A): independent gates in (0, 1)), "modality" (one gate per modality, M *
+    #: softmax over the M modalities, broadcast over each modality's dims). Must be "paper" with
+    #: ``attention: false`` (there is no gate to vary).
+    attention_kind: str = "paper"
     #: IO modalities present (subset of MODALITY_ORDER; T[t] always follows MODALITY_ORDER).
     modalities: list[str] = field(default_factory=lambda: list(MODALITY_ORDER))
     #: "image": the policy runs the CAE encoders on ("observation","image",view); "feature": it reads
@@ -99,6 +106,10 @@ class ModelConfig:
 
 def _fail(key: str, expected: str, got: Any) -> None:
     raise ConfigError(f"{key}: expected {expected}, got {got!r}")
+
+
+def _has(cfg: Any, name: str) -> bool:
+    return name in cfg if isinstance(cfg, Mapping) else hasattr(cfg, name)
 
 
 def _get(cfg: Any, name: str) -> Any:
@@ -158,6 +169,12 @@ def validate(cfg: Any, prefix: str = "model") -> Any:
         _fail(f"{prefix}.fixed_attention", "a number in (0, 1]", v)
     if _get(cfg, "attention") and float(v) != 1.0:
         _fail(f"{prefix}.fixed_attention", "1.0 with attention on (it is the constant A of attention: false)", v)
+    kind = _get(cfg, "attention_kind") if _has(cfg, "attention_kind") else "paper"
+    if kind not in ATTENTION_KINDS:
+        _fail(f"{prefix}.attention_kind", f"one of {list(ATTENTION_KINDS)}", kind)
+    if not _get(cfg, "attention") and kind != "paper":
+        _fail(f"{prefix}.attention_kind", "'paper' with attention: false (no gate, A is the constant "
+              "fixed_attention; set attention: true for a gate variant)", kind)
     if _get(cfg, "image_input") not in IMAGE_INPUTS:
         _fail(f"{prefix}.image_input", f"one of {IMAGE_INPUTS}", _get(cfg, "image_input"))
     if _get(cfg, "inference_weights") not in INFERENCE_WEIGHTS:

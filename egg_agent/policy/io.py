@@ -29,6 +29,10 @@ IO_SOURCE_KEYS = {
 }
 #: Key of the assembled T[t] (input of the MTRNN module).
 IO_KEY = ("mtrnn", "input")
+#: The value of a dropped / zeroed modality in T[t] (normalised units: the centre of a sensor's range, a
+#: CAE feature of 0): what ``train.modality_dropout`` writes in training and the ``zero`` sensor fault
+#: (``eval.faults``, :mod:`egg_agent.rollout.faults`) at test time, so the two agree.
+DROPPED_VALUE = 0.0
 
 
 def modality_dim(cfg: ModelConfig, modality: str) -> int:
@@ -104,3 +108,22 @@ def masked_modality_mse(pred: torch.Tensor, target: torch.Tensor, valid: torch.T
     diff = (pred - target) * valid.to(pred.dtype).unsqueeze(-1)
     per_dim = diff.pow(2).reshape(-1, diff.shape[-1]).sum(0)
     return modality_means(per_dim, valid.sum(), layout)
+
+
+def drop_modalities(x: torch.Tensor, layout: Layout, probs: Mapping[str, float], generator: torch.Generator | None = None):
+    """Masked-modality training (``train.modality_dropout``; not in the paper, issue 20): for every sequence
+    of ``x`` [B, T, D] (inputs T[t]) and every modality m of ``probs``, with probability ``probs[m]`` the
+    whole block of m is set to :data:`DROPPED_VALUE` on every step of that sequence. Returns ``(x', keep)``
+    with ``keep`` bool [B, M] (M = the layout's modalities, False where dropped); ``x`` is not modified."""
+    keep = torch.ones(x.shape[0], len(layout), dtype=torch.bool)
+    if not probs:
+        return x, keep
+    out = x.clone()
+    for j, (m, a, b) in enumerate(layout):
+        p = float(probs.get(m, 0.0))
+        if p <= 0.0:
+            continue
+        keep[:, j] = torch.rand(x.shape[0], generator=generator) >= p
+        drop = (~keep[:, j]).to(x.device)
+        out[drop, ..., a:b] = DROPPED_VALUE
+    return out, keep

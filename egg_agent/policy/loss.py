@@ -26,12 +26,19 @@ def _cell(mtrnn) -> MTRNNCell:
 
 
 def mtrnn_predict(mtrnn, t_seq: torch.Tensor, impl: str = "fast") -> torch.Tensor:
-    """y_IO [B, T, D] over T [B, T, D], each sequence starting at an episode start (zero state)."""
+    """y_IO [B, T, D] over T [B, T, D], each sequence starting at an episode start (zero state).
+
+    ``impl="fast"`` uses the fused kernels where they implement the cell (:func:`~egg_agent.policy.fast.bptt.
+    fused_supported`: the paper's gate or a constant A) and the readable cell otherwise (the gate variants
+    of ``model.attention_kind``): the same outputs and autograd gradients either way, never a kernel's
+    wrong ones."""
     cell = _cell(mtrnn)
     if impl == "fast":
-        from egg_agent.policy.fast.bptt import fast_sequence
+        from egg_agent.policy.fast.bptt import fast_sequence, fused_supported
 
-        return fast_sequence(cell, t_seq)
+        if fused_supported(cell):
+            return fast_sequence(cell, t_seq)
+        return plain_sequence(cell, t_seq)
     if impl == "plain":
         return plain_sequence(cell, t_seq)
     raise ValueError(f"impl: expected 'fast' or 'plain', got {impl!r}")

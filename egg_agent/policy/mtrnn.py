@@ -6,7 +6,8 @@ x_i[t+1] the inputs of the next step (Eq. 10). One step t of :class:`MTRNNCell`:
     x_IO[t] = alpha * y_IO[t-1] + (1 - alpha) * T[t]       (Eq. 10, alpha per modality;
                                                             x_IO = T[t] at the first step / is_init)
     x_Cf[t] = y_Cf[t-1],  x_Cs[t] = y_Cs[t-1]              (Eq. 10)
-    A[t]    = sigmoid(softmax(tanh(W_A [x_IO[t], x_Cf[t]])))   (Eqs. 2-4, query = y_Cf[t-1])
+    A[t]    = sigmoid(softmax(tanh(W_A [x_IO[t], x_Cf[t]])))   (Eqs. 2-4, query = y_Cf[t-1]; or a variant,
+                                                               model.attention_kind, policy/attention.py)
     u_Cf[t] = (1 - 1/tau_f) u_Cf[t-1] + 1/tau_f (W_CfIO (A[t] * x_IO[t]) + W_CfCs x_Cs[t] + W_CfCf x_Cf[t])  (Eq. 7)
     u_Cs[t] = (1 - 1/tau_s) u_Cs[t-1] + 1/tau_s (W_CsCf x_Cf[t] + W_CsCs x_Cs[t])                          (Eq. 8)
     y_Cf[t] = tanh(u_Cf[t]),  y_Cs[t] = tanh(u_Cs[t])       (Eq. 9)
@@ -66,10 +67,11 @@ class MTRNNCell(nn.Module):
     @classmethod
     def from_config(cls, layout: Layout, cfg: ModelConfig) -> MTRNNCell:
         """The cell a model config describes (sizes, feedback rates, the gate or its constant)."""
-        return cls(layout, cfg.mtrnn, cfg.feedback, attention=cfg.attention, fixed_attention=cfg.fixed_attention)
+        return cls(layout, cfg.mtrnn, cfg.feedback, attention=cfg.attention, fixed_attention=cfg.fixed_attention,
+                   attention_kind=getattr(cfg, "attention_kind", "paper"))
 
     def __init__(self, layout: Layout, mtrnn: MTRNNConfig, feedback: FeedbackConfig, attention: bool = True,
-                 fixed_attention: float = 1.0):
+                 fixed_attention: float = 1.0, attention_kind: str = "paper"):
         super().__init__()
         self.layout = [tuple(x) for x in layout]
         d, cf, cs, bias = io_dim(layout), int(mtrnn.cf_size), int(mtrnn.cs_size), bool(mtrnn.bias)
@@ -77,7 +79,8 @@ class MTRNNCell(nn.Module):
         self.tau_cf, self.tau_cs = float(mtrnn.tau_cf), float(mtrnn.tau_cs)
         self.register_buffer("alpha", feedback_vector(layout, feedback))  # Eq. 10, per IO dim
         # W_A (Eq. 2); without attention A is the constant fixed_attention
-        self.attention = ModalityAttention(d, cf, enabled=attention, bias=bias, fixed=fixed_attention)
+        self.attention = ModalityAttention(d, cf, enabled=attention, bias=bias, fixed=fixed_attention, kind=attention_kind,
+                                           groups=[(a, b) for _, a, b in self.layout])
         self.cf_io = nn.Linear(d, cf, bias=bias)  # W_CfIO
         self.cf_cf = nn.Linear(cf, cf, bias=bias)  # W_CfCf
         self.cf_cs = nn.Linear(cs, cf, bias=bias)  # W_CfCs

@@ -44,6 +44,7 @@ from egg_agent.config import feedback_overrides, to_container
 from egg_agent.errors import ConfigError
 from egg_agent.logs import note
 from egg_agent.rollout.episodes import make_schedule
+from egg_agent.rollout.faults import FAULTS_TAG, fault_label, parse_faults
 from egg_agent.rollout.runner import EpisodeAccumulator, make_actor_policy, run_schedule, state_sizes
 from egg_agent.rollout.safety import SAFETY_EVENTS
 from egg_agent.training import checkpoint as ckpt_io
@@ -54,7 +55,8 @@ class EvalPolicy(torch.nn.Module):
     checkpoint's trained policy, in eval mode; ``feedback``: ``eval.feedback``'s rates replacing the trained
     ones) or "hold" (command the current joint angles: a floor)."""
 
-    def __init__(self, ckpt_path: str | None, kind: str = "model", threads: int = 1, feedback: dict | None = None):
+    def __init__(self, ckpt_path: str | None, kind: str = "model", threads: int = 1, feedback: dict | None = None,
+                 faults: list | None = None):
         super().__init__()
         torch.set_num_threads(int(threads))
         self.kind = kind
@@ -62,7 +64,12 @@ class EvalPolicy(torch.nn.Module):
         if kind == "model":
             from egg_agent.policy.model import load_policy_checkpoint
 
-            self.policy, *_ = load_policy_checkpoint(str(ckpt_path), image_input="image", feedback=feedback)
+            self.policy, model, *_ = load_policy_checkpoint(str(ckpt_path), image_input="image", feedback=feedback)
+            if faults:  # eval.faults: on what the policy reads (egg_agent/rollout/faults.py)
+                from egg_agent.rollout.faults import FaultyPolicy, parse_faults
+
+                io, mtrnn, act = self.policy.module
+                self.policy = FaultyPolicy(io, mtrnn, act, parse_faults(faults), model.layout)
             self.policy.eval()
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
@@ -74,9 +81,10 @@ class EvalPolicy(torch.nn.Module):
 
 
 def make_eval_policy(ckpt_path: str | None, kind: str = "model", threads: int = 1,
-                     feedback: dict | None = None) -> EvalPolicy:
-    """Policy factory for the collector workers (each loads the checkpoint itself)."""
-    return EvalPolicy(ckpt_path, kind, threads, feedback)
+                     feedback: dict | None = None, faults: list | None = None) -> EvalPolicy:
+    """Policy factory for the collector workers (each loads the checkpoint itself); ``faults``: the
+    ``eval.faults`` entries as plain dicts."""
+    return EvalPolicy(ckpt_path, kind, threads, feedback, faults)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -229,12 +237,13 @@ def _save_npz(path: Path, arrays: dict) -> None:
 
 
 def write_records(run_dir: Path, schedule, acc: EpisodeAccumulator, arrays_per_condition: int,
-                  frames_episode: int | None) -> list[dict]:
+                  frames_episode: int | None, faults: list[dict] | None = None) -> list[dict]:
     records = []
     arr_dir = run_dir / "arrays"
     for spec in schedule:
         arrays = episode_arrays(acc, spec.index)
         rec = episode_record(spec, acc.outcome[spec.index], arrays)
+        rec["faults"] = list(faults or [])
         rec["arrays"] = None
         if spec.trial < arrays_per_condition or spec.index == frames_episode:
             keep = {k: v for k, v in arrays.items() if not k.startswith("image_")}
@@ -332,11 +341,17 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
             experiment = f"{experiment}@eval.feedback(" + ",".join(f"{k}={v:g}" for k, v in sorted(fb_over.items())) + ")"
         if e.takeover_step is not None:  # the expert finishes the episode: its own row too
             experiment = f"{experiment}@takeover({int(e.takeover_step)})"
+    faults = parse_faults(e.faults) if e.policy == "model" else []
+    if e.faults and e.policy != "model":
+        note(f"note: eval.faults ignored for eval.policy={e.policy} (faults act on a trained policy's inputs)")
+    if faults:  # a fault set: its own row, and a column of the report's robustness table
+        experiment = f"{experiment}{FAULTS_TAG}{fault_label(faults)})"
     env_cfg = env_config_for(cfg, model_cfg)
     mode = str(e.policy) if e.policy in ACTOR_POLICIES else "policy"
     schedule = make_schedule(e.ingredients, e.heats, e.trials, seed=int(e.seed), base=int(e.seed_base), mode=mode,
                              trial_major=False)
-    policy_kw = dict(ckpt_path=ck_path, kind=str(e.policy), threads=int(e.threads), feedback=fb_over or None)
+    policy_kw = dict(ckpt_path=ck_path, kind=str(e.policy), threads=int(e.threads), feedback=fb_over or None,
+                     faults=[f.record() for f in faults] or None)
     # head-camera frames are kept for the first episode (CAE figure, video) and the first video_episodes
     n_img = max(int(e.video_episodes) if e.video else 0, 1 if (e.figures or e.video or e.arrays_per_condition > 0) else 0)
     keep_images = {schedule[i].index for i in range(min(len(schedule), n_img))}
@@ -346,7 +361,8 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
                        bool(e.progress), int(e.threads), expert, tuple(cfg.collect.random_duration),
                        e.takeover_step if e.policy == "model" else None)
     frames_ep = schedule[0].index if keep_images else None
-    records = write_records(run_dir, schedule, acc, int(e.arrays_per_condition), frames_ep)
+    records = write_records(run_dir, schedule, acc, int(e.arrays_per_condition), frames_ep,
+                            faults=[f.record() for f in faults])
     title = f"Success rate ({cfg.name}, policy={e.policy})"
     summary = {"name": cfg.name, "seed": int(cfg.seed), "policy": str(e.policy), "checkpoint": ck_path,
                "experiment": experiment if e.policy == "model" else f"{e.policy}-policy", "train_seed": train_seed,
@@ -354,7 +370,8 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
                # the constant A of a gate-off model (1.0: the paper's ablation; model.fixed_attention)
                "fixed_attention": float(model_cfg.fixed_attention) if model_cfg is not None and not attention else None,
                "feedback": dataclasses.asdict(model_cfg.feedback) if model_cfg is not None else None,
-               "feedback_override": fb_over, "takeover_step": e.takeover_step if e.policy == "model" else None,
+               "feedback_override": fb_over, "faults": [f.record() for f in faults], "faults_label": fault_label(faults),
+               "takeover_step": e.takeover_step if e.policy == "model" else None,
                "eval_key": eval_key(cfg), "test_seeds": sorted({int(x.seed) for x in schedule}),
                **summarize(records, run_dir, title)}
     if e.figures or e.video:

@@ -37,7 +37,8 @@ from egg_agent.errors import ConfigError, DataError
 from egg_agent.logs import make_logger, note, progress
 from egg_agent.policy.cae import to_unit_float
 from egg_agent.policy.config import IMAGE_VIEWS, model_config_from_dict
-from egg_agent.policy.io import IO_KEY, io_layout, masked_modality_mse
+from egg_agent.policy.fast.bptt import fused_supported
+from egg_agent.policy.io import IO_KEY, drop_modalities, io_layout, masked_modality_mse
 from egg_agent.policy.loss import mtrnn_loss, mtrnn_predict
 from egg_agent.policy.model import EggModel, build_model, checkpoint_model_config, make_io_module
 from egg_agent.training import checkpoint as ckpt_io
@@ -276,6 +277,11 @@ class Trainer:
         t, d = self.cfg.train, self.cfg.data
         D = T.shape[-1]
         impl = "fast" if t.fused else "plain"
+        if t.fused and not fused_supported(self.model.mtrnn.cell):
+            note(f"note: train.fused: the fused BPTT kernels implement Eq. 4's gate only; "
+                 f"model.attention_kind={self.model_cfg.attention_kind} trains on the readable cell (plain BPTT)")
+        drop = {str(k): float(v) for k, v in (t.modality_dropout or {}).items() if float(v) > 0}
+        layout = io_layout(self.model_cfg)
         batch = min(int(d.batch_episodes), T.shape[0]) if d.slice_len == 0 else int(d.batch_episodes)
         bar = progress(epochs - start, stage, t.progress)
         self.model.mtrnn.train()
@@ -287,6 +293,8 @@ class Trainer:
                 xb, tb = both[..., :D], both[..., D:]
                 if t.input_noise > 0:  # inputs only: the targets stay clean
                     xb = xb + t.input_noise * torch.randn(xb.shape, generator=self.gen)
+                if drop:  # masked-modality training: whole modalities of a sequence's inputs dropped
+                    xb, _ = drop_modalities(xb, layout, drop, self.gen)
                 loss, per = mtrnn_loss(self.model.mtrnn, tb, mb, impl=impl, inputs=xb, weights=weights)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()

@@ -212,9 +212,19 @@ def _torch_backward_grads(ctx, g_tm, cf, cs, d, want_gx):
     return grads, (g["gx"].transpose(0, 1) if want_gx else None)
 
 
+def fused_supported(cell: MTRNNCell) -> bool:
+    """Whether the fused kernels compute this cell: the paper's gate (Eq. 4) or a constant A. The gate
+    variants of ``model.attention_kind`` run on the readable cell (:func:`~egg_agent.policy.loss.mtrnn_predict`
+    routes them there)."""
+    return not cell.attention.enabled or cell.attention.kind == "paper"
+
+
 def fast_sequence(cell: MTRNNCell, t_seq: torch.Tensor) -> torch.Tensor:
     """y_IO [B, T, D] for T [B, T, D] from a zero state (t=0 is an episode start), differentiable w.r.t.
     the cell's parameters; equal to :func:`~egg_agent.policy.mtrnn.plain_sequence` up to rounding."""
+    if not fused_supported(cell):
+        raise ValueError(f"fast_sequence: the fused kernels implement Eq. 4's gate only, not attention_kind="
+                         f"{cell.attention.kind!r} (use the readable cell: mtrnn_predict(..., impl='plain'))")
     att = cell.attention.enabled
     lin = cell.attention.linear
     # A constant gate (attention off, A = fixed) is W_CfIO (fixed x_IO) = (fixed W_CfIO) x_IO: the kernels
