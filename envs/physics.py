@@ -475,10 +475,67 @@ class EggPhysics(dm_mujoco.Physics):
         r.update_scene(self.data.ptr, camera="head")
         return r.render()
 
+    #: square size (px) of the segmentation render behind :meth:`pan_occlusion`
+    OCCLUSION_SIZE = 64
+
+    def pan_mask(self, height: int, width: int) -> np.ndarray:
+        """bool [H, W]: the pixels of the head camera's frame inside the pan (its floor disc, radius
+        ``pan_radius`` at ``pan_floor_z``, projected; cached per size)."""
+        import cv2
+
+        cache = self.__dict__.setdefault("_pan_masks", {})
+        if (height, width) not in cache:
+            cfg = self.cfg
+            cam = engine.Camera(self, height=height, width=width, camera_id="head")
+            a = np.linspace(0, 2 * np.pi, 96, endpoint=False)
+            pts = np.stack([cfg.pan_center[0] + cfg.pan_radius * np.cos(a), cfg.pan_center[1] + cfg.pan_radius * np.sin(a),
+                            np.full_like(a, cfg.pan_floor_z), np.ones_like(a)], 1)
+            uvw = pts @ cam.matrix.T
+            poly = np.stack([uvw[:, 0] / uvw[:, 2], uvw[:, 1] / uvw[:, 2]], 1)
+            mask = np.zeros((height, width), np.uint8)
+            cv2.fillPoly(mask, [np.round(poly * 16).astype(np.int32)], 1, shift=4)
+            cache[(height, width)] = mask.astype(bool)
+        return cache[(height, width)]
+
+    def arm_geom_ids(self) -> np.ndarray:
+        """Geom ids of the arm, hand and turner (the bodies under ``shoulder``): what can hide the pan."""
+        if getattr(self, "_arm_geoms", None) is None:
+            m = self.model.ptr
+            root = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "shoulder")
+            arm = set()
+            for b in range(m.nbody):  # bodies are numbered parents first
+                if b == root or int(m.body_parentid[b]) in arm:
+                    arm.add(b)
+            self._arm_geoms = np.array([g for g in range(m.ngeom) if int(m.geom_bodyid[g]) in arm], np.int64)
+        return self._arm_geoms
+
+    def pan_occlusion(self, size: int | None = None) -> float:
+        """The fraction of the pan's pixels (:meth:`pan_mask`) the arm or the turner covers in the head
+        camera now: one segmentation render at ``size`` x ``size`` (default :data:`OCCLUSION_SIZE`) per
+        call (docs/sim.md, "Scene measures")."""
+        s = int(size or self.OCCLUSION_SIZE)
+        rs = self.__dict__.setdefault("_seg_renderers", {})
+        if s not in rs:
+            rs[s] = mujoco.Renderer(self.model.ptr, s, s)
+            rs[s].enable_segmentation_rendering()
+        r = rs[s]
+        r.update_scene(self.data.ptr, camera="head")
+        seg = r.render()
+        mask = self.pan_mask(s, s)
+        geom = (seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(seg[..., 0], self.arm_geom_ids())
+        return float((geom & mask).sum() / max(1, mask.sum()))
+
+    def mean_doneness(self) -> float:
+        """The mean doneness of the egg particles now (the outcome's ``mean_doneness``, every step)."""
+        return float(self.egg.doneness[self.is_egg].mean())
+
     def free_renderers(self) -> None:
         for r in (getattr(self, "_renderers", None) or {}).values():
             r.close()
         self._renderers = {}
+        for r in (self.__dict__.get("_seg_renderers") or {}).values():
+            r.close()
+        self.__dict__["_seg_renderers"] = {}
 
     def render_views(self) -> tuple[np.ndarray, np.ndarray]:
         """(whole, trimmed) uint8 [3, S, S] images from one head-camera frame."""

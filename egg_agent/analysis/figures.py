@@ -339,6 +339,16 @@ def eval_figures(run_dir: Path, records: list[dict], model_cfg, ckpt_path: str |
             p = attention_motor(a["attention"], layout, fdir / "attention_motor.png", f"attention on motor joints ({tag})")
             if p:
                 out["attention_motor"] = str(p)
+        from egg_agent.analysis.attention_study import attention_scene_figure, attention_scene_stats
+
+        stats = attention_scene_stats(eps, layout)  # eval.scene_measures: Fig. 9's attention vs the scene
+        if stats is not None:
+            from egg_agent.atomic import write_json
+
+            write_json(run_dir / "attention_scene.json", stats)
+            p = attention_scene_figure(eps, layout, fdir / "attention_scene.png")
+            if p:
+                out["attention_scene"] = str(p)
         runs = [{"u_cs": a.get("u_cs"), "ingredient": r["ingredient"], "heat": r["heat"], "success": r["success"]} for r, a in eps]
         p = pca_cs(runs, fdir / "pca_cs.png")
         if p:

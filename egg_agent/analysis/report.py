@@ -83,7 +83,8 @@ def evaluations_for(cfg: DictConfig, runs: list[dict], out_dir: Path) -> list[di
     by_ckpt = {}
     for r in evals:
         ck = r["summary"].get("checkpoint")
-        if ck and not r["summary"].get("feedback_override"):  # test-time feedback rates: a row of its own
+        if ck and not r["summary"].get("feedback_override") and not r["summary"].get("faults"):
+            # test-time feedback rates or sensor faults: a row of its own
             by_ckpt.setdefault(_ckpt_key(ck), r)
     items, used = [], set()
     key = eval_key(cfg)
@@ -261,6 +262,103 @@ def ablation_markdown(exps: OrderedDict) -> str:
     return "\n".join(lines) + "\n"
 
 
+# ------------------------------------------------------------------------------------------- robustness
+
+
+def _split_faults(name: str) -> tuple[str, str]:
+    """``"<experiment>@faults(<label>)"`` -> (experiment, label); a run without faults -> (name, "")."""
+    from egg_agent.rollout.faults import FAULTS_TAG
+
+    if FAULTS_TAG in name and name.endswith(")"):
+        base, label = name.split(FAULTS_TAG, 1)
+        return base, label[:-1]
+    return name, ""
+
+
+def _egg_mean(items: list[dict], key: str) -> float | None:
+    vals = [float(it["summary"]["egg"][key]) for it in items
+            if (it["summary"].get("egg") or {}).get(key) is not None]
+    return sum(vals) / len(vals) if vals else None
+
+
+ROBUST_EGG = ("mean_doneness", "raw", "burnt")
+
+
+def robustness(exps: OrderedDict) -> dict | None:
+    """The robustness table (issue 20): rows the policies (experiments without their fault label), columns
+    no fault + each fault set, cells the success rate (mean, sd over seeds) and the egg-state means; None
+    when no evaluation has faults."""
+    if not any(_split_faults(n)[1] for n in exps):
+        return None
+    rows: OrderedDict = OrderedDict()
+    cols = [""]
+    for name, e in exps.items():
+        base, label = _split_faults(name)
+        if label not in cols:
+            cols.append(label)
+        sr = e["success_rate"]["total"]
+        rows.setdefault(base, {})[label] = {"success_mean": sr["mean"], "success_sd": sr["sd"], "seeds": sr["n"],
+                                            **{k: _egg_mean(e["items"], k) for k in ROBUST_EGG}}
+    return {"columns": ["no fault" if c == "" else c for c in cols], "rows": {
+        base: {("no fault" if c == "" else c): cells.get(c) for c in cols} for base, cells in rows.items()}}
+
+
+def robustness_markdown(table: dict) -> str:
+    cols = table["columns"]
+    lines = ["## Robustness under sensor faults (success mean ± sd over seeds; egg: doneness / raw / burnt means)", "",
+             "| policy | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for base, cells in table["rows"].items():
+        out = []
+        for c in cols:
+            x = cells.get(c)
+            if x is None:
+                out.append("–")
+                continue
+            egg = " / ".join("–" if x[k] is None else f"{x[k]:.2f}" if k == "mean_doneness" else f"{x[k]:.1f}" for k in ROBUST_EGG)
+            out.append(f"{_fmt(x['success_mean'], x['success_sd'], x['seeds'])} ({egg})")
+        lines.append(f"| {base} | " + " | ".join(out) + " |")
+    lines += ["", "Columns: the `eval.faults` set of the evaluation (modality:kind@start+duration); cells over the same "
+              "test episodes.", ""]
+    return "\n".join(lines)
+
+
+def attention_scene(exps: OrderedDict) -> dict:
+    """Fig. 9's correlations per experiment (pooled over its seeds' saved episodes) where the evaluations
+    ran with ``eval.scene_measures``; {} otherwise."""
+    from egg_agent.analysis import figures as F
+    from egg_agent.analysis.attention_study import attention_scene_stats
+
+    out = {}
+    for name, e in exps.items():
+        eps, layout = [], None
+        for it in e["items"]:
+            recs = _records(it)
+            have = F.episode_arrays(Path(it["eval_dir"]), recs)
+            eps += have
+            if layout is None and have and have[0][1].get("attention") is not None:
+                layout = _layout_of_eval(it)
+        if layout is None:
+            continue
+        stats = attention_scene_stats(eps, layout)
+        if stats is not None:
+            out[name] = {"stats": stats, "episodes": eps, "layout": layout}
+    return out
+
+
+def _layout_of_eval(item) -> list | None:
+    ck = item["summary"].get("checkpoint")
+    if not ck or not Path(ck).is_file():
+        return None
+    from egg_agent.analysis.figures import layout_of
+    from egg_agent.policy.model import checkpoint_model_config
+    from egg_agent.training import checkpoint as ckpt_io
+
+    try:
+        return layout_of(checkpoint_model_config(ckpt_io.load(ck)))
+    except Exception:  # noqa: BLE001 - a figure input only
+        return None
+
+
 # ------------------------------------------------------------------------------------------- figures
 
 
@@ -377,17 +475,37 @@ def report(cfg: DictConfig, run_dir: Path) -> dict:
     exps = aggregate(items)
     md = ["# egg_agent report", "", f"source: `{root}`", ""]
     md.append(ablation_markdown(exps))
+    robust = robustness(exps)
+    if robust is not None:
+        md.append(robustness_markdown(robust))
+    scene = attention_scene(exps)
+    if scene:
+        from egg_agent.analysis.attention_study import correlation_markdown
+
+        md.append(correlation_markdown({n: v["stats"] for n, v in scene.items()}))
     for name, e in exps.items():
         md.append(experiment_markdown(name, e))
     text = "\n".join(md)
     write_text(out_dir / "report.md", text)
     figs = report_figures(cfg, exps, out_dir / "figures") if r.figures else {}
+    if r.figures and scene:
+        from egg_agent.analysis.attention_study import attention_scene_figure
+
+        for i, (name, v) in enumerate(scene.items()):
+            p = attention_scene_figure(v["episodes"], v["layout"], out_dir / "figures" / f"attention_scene_{i}.png",
+                                       f"where the attention goes ({name})")
+            if p:
+                figs[f"attention vs the scene ({name})"] = str(p)
     from egg_agent.analysis.figures import write_index
 
     write_index(out_dir / "index.md", "egg_agent report", [(k, str(Path(v).relative_to(out_dir))) for k, v in figs.items()],
                 preamble=text.replace("# egg_agent report", "").strip())
     js = {n: {k: v for k, v in e.items() if k not in ("items", "pooled_table")} | {"pooled_table": (e["pooled_table"] or {}).get("rows")}
           for n, e in exps.items()}
+    if robust is not None:
+        js["robustness"] = robust
+    if scene:
+        js["attention_scene"] = {n: v["stats"] for n, v in scene.items()}
     write_json(out_dir / "report.json", js)
     return {
         "source": str(root),
@@ -395,6 +513,8 @@ def report(cfg: DictConfig, run_dir: Path) -> dict:
         "evaluations": len(items),
         "experiments": {n: {"seeds": e["seeds"], "success_rate": e["success_rate"]["total"],
                             "by_condition": e["by_condition"], "failures": e["failures"]} for n, e in exps.items()},
+        "robustness": robust,
+        "attention_scene": {n: v["stats"]["correlation"] for n, v in scene.items()},
         "report_md": str(out_dir / "report.md"),
         "index": str(out_dir / "index.md"),
         "figures": figs,

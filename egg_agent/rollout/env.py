@@ -8,7 +8,8 @@ Each collector worker owns one and plays its share of a schedule (:func:`~egg_ag
   (:mod:`~egg_agent.rollout.actors`) seeded from the spec, whose command it writes as
   ``("actor", "action")`` / ``("actor", "phase")`` (the collector's policy :func:`actor_policy` sends it);
 * every step carries ``("episode_info", ...)`` (id, seed, trial, heat), the turner tip
-  ``("info", "turner_tip")`` and, on the final step, the outcome under ``("outcome", ...)``
+  ``("info", "turner_tip")`` (with ``scene_measures`` also ``("info", "pan_occlusion")`` and
+  ``("info", "doneness")``, docs/sim.md "Scene measures") and, on the final step, the outcome under ``("outcome", ...)``
   (:func:`~egg_agent.rollout.episodes.encode_outcome`), so whole episodes can be rebuilt from the
   collector's batches in the main process (:mod:`~egg_agent.rollout.runner`);
 * with ``command_noise`` > 0 (DART demos) the arm executes each command plus an AR(1) perturbation seeded
@@ -64,7 +65,7 @@ class ScheduledEggEnv(EnvBase):
     def __init__(self, schedule, env_cfg: dict | None = None, expert_cfg: ExpertConfig | dict | None = None, *,
                  random_duration=(180, 360), command_noise: float = 0.0, command_noise_corr: float = 0.9,
                  end_on_nonfinite: bool = False, label_expert: bool = False, beta: float = 0.0,
-                 takeover_step: int | None = None, device="cpu"):
+                 takeover_step: int | None = None, scene_measures: bool = False, device="cpu"):
         super().__init__(device=device, batch_size=torch.Size([]))
         from envs import EnvConfig
 
@@ -81,6 +82,7 @@ class ScheduledEggEnv(EnvBase):
         self.end_on_nonfinite = bool(end_on_nonfinite)
         self.label_expert, self.beta = bool(label_expert), float(beta)
         self.takeover_step = None if takeover_step is None else int(takeover_step)
+        self.scene_measures = bool(scene_measures)
         self._envs: dict = {}
         self._next = 0
         self.current: EpisodeSpec | None = None
@@ -99,7 +101,11 @@ class ScheduledEggEnv(EnvBase):
             id=Unbounded(shape=(1,), dtype=torch.int64), seed=Unbounded(shape=(1,), dtype=torch.int64),
             trial=Unbounded(shape=(1,), dtype=torch.int64), heat=Unbounded(shape=(1,), dtype=torch.float32),
             shape=())
-        obs["info"] = Composite(turner_tip=Unbounded(shape=(3,), dtype=torch.float32), shape=())
+        info = dict(turner_tip=Unbounded(shape=(3,), dtype=torch.float32))
+        if self.scene_measures:
+            info.update(pan_occlusion=Unbounded(shape=(1,), dtype=torch.float32),
+                        doneness=Unbounded(shape=(1,), dtype=torch.float32))
+        obs["info"] = Composite(**info, shape=())
         obs["actor"] = Composite(action=Bounded(rng[:, 0], rng[:, 1], shape=(7,), dtype=torch.float32),
                                  phase=Unbounded(shape=(), dtype=torch.int64), shape=())
         bool_ = lambda n: Categorical(2, shape=(n,), dtype=torch.bool)  # noqa: E731
@@ -135,6 +141,10 @@ class ScheduledEggEnv(EnvBase):
         td.set(("episode_info", "heat"), torch.tensor([0.0 if pad else s.heat], dtype=torch.float32))
         tip = np.zeros(3) if pad else self.inner.physics.turner_tip_pos()
         td.set(("info", "turner_tip"), torch.as_tensor(np.asarray(tip, np.float32)))
+        if self.scene_measures:  # Fig. 9's measures (docs/sim.md, "Scene measures")
+            occ, done = (0.0, 0.0) if pad else (self.inner.physics.pan_occlusion(), self.inner.physics.mean_doneness())
+            td.set(("info", "pan_occlusion"), torch.tensor([occ], dtype=torch.float32))
+            td.set(("info", "doneness"), torch.tensor([done], dtype=torch.float32))
         td.set(("actor", "action"), torch.as_tensor(np.asarray(q), dtype=torch.float32))
         td.set(("actor", "phase"), torch.tensor(int(phase), dtype=torch.int64))
         for k, v in encode_outcome(outcome).items():

@@ -18,7 +18,8 @@ Writes into the run dir (every file atomically):
 * ``table.md`` / ``table.json`` -- the success table in the paper's form (Tables III/IV);
 * ``arrays/ep_XXXX.npz`` -- per-step arrays of the first ``eval.arrays_per_condition`` trials of each
   condition: attention [T, D], cs / u_cs [T, 7], cf, y_io, input (T[t]), action (policy), command (sent),
-  safety events, joint angles/torques, tactile, turner tip [T, 3] (x, y, z in the world frame); the
+  safety events, joint angles/torques, tactile, turner tip [T, 3] (x, y, z in the world frame), with
+  ``eval.scene_measures`` the pan's occluded fraction and the mean doneness [T, 1]; the
   first episode also a few head-camera frames (``frames_whole`` / ``frames_trimmed``);
 * ``figures/`` (``eval.figures``) and ``video.mp4`` (``eval.video``);
 * ``summary.json`` (via the app): ``{"episodes", "success_rate", "by_condition", "table_md", ...}``.
@@ -97,6 +98,8 @@ STEP_KEYS = {
     "joint_torque": ("observation", "joint_torque"),
     "tactile": ("observation", "tactile"),
     "turner_tip": ("info", "turner_tip"),
+    "pan_occlusion": ("info", "pan_occlusion"),  # eval.scene_measures only
+    "doneness": ("info", "doneness"),  # eval.scene_measures only
     "attention": ("mtrnn", "attention"),
     "cs": ("mtrnn", "cs"),
     "u_cs": ("mtrnn", "u_cs"),
@@ -129,7 +132,8 @@ def episode_record(spec, outcome: dict, arrays: dict) -> dict:
         "commands_finite": bool(np.isfinite(cmd).all()) if cmd is not None else True,
     }
     att = arrays.get("attention")
-    if att is not None:
+    att = None if att is None else att[np.isfinite(att)]  # a non-finite fault (noise std .inf) may make A NaN
+    if att is not None and att.size:
         rec["attention_mean"] = round(float(att.mean()), 5)
         rec["attention_min"] = round(float(att.min()), 5)
         rec["attention_max"] = round(float(att.max()), 5)
@@ -206,7 +210,7 @@ def episode_keys(keep_images) -> callable:
 def run_episodes(schedule, env_cfg: dict, policy_kw: dict, workers: int, chunk: int, state_sizes: dict | None,
                  safety: dict, keep_images=(), show_progress: bool = False, threads: int = 1,
                  expert: dict | None = None, random_duration=(180, 360),
-                 takeover_step: int | None = None) -> EpisodeAccumulator:
+                 takeover_step: int | None = None, scene_measures: bool = False) -> EpisodeAccumulator:
     """Play ``schedule`` through the safety guard; returns the accumulated episodes. An actor schedule
     (mode expert / random) is driven by its in-env actor, a ``"policy"`` one by ``policy_kw``'s policy."""
     acc = EpisodeAccumulator(episode_keys(keep_images))
@@ -214,7 +218,7 @@ def run_episodes(schedule, env_cfg: dict, policy_kw: dict, workers: int, chunk: 
     pol_fn = make_actor_policy if actor else partial(make_eval_policy, **policy_kw)
     env_kwargs = dict(env_cfg=env_cfg, expert_cfg=dict(expert or {}), random_duration=tuple(random_duration),
                       safety=safety, state_sizes=state_sizes, label_expert=takeover_step is not None and not actor,
-                      takeover_step=takeover_step)
+                      takeover_step=takeover_step, scene_measures=scene_measures)
     return run_schedule(schedule, acc, env_kwargs=env_kwargs, policy_factory=pol_fn, workers=workers,
                         frames_per_worker=chunk, threads=threads, show_progress=show_progress, desc="evaluate")
 
@@ -359,7 +363,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     expert = to_container(cfg.collect.expert)
     acc = run_episodes(schedule, env_cfg, policy_kw, e.workers, e.chunk_steps, sizes, safety, keep_images,
                        bool(e.progress), int(e.threads), expert, tuple(cfg.collect.random_duration),
-                       e.takeover_step if e.policy == "model" else None)
+                       e.takeover_step if e.policy == "model" else None, bool(e.scene_measures))
     frames_ep = schedule[0].index if keep_images else None
     records = write_records(run_dir, schedule, acc, int(e.arrays_per_condition), frames_ep,
                             faults=[f.record() for f in faults])
