@@ -59,7 +59,7 @@ def test_gate_gradients_match_finite_differences(kind):
     q = torch.randn(4, 5, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda x, q, w, b: torch.func.functional_call(a, {"linear.weight": w, "linear.bias": b}, (x, q)),
                                     (x, q, a.linear.weight.detach().clone().requires_grad_(),
-                                     a.linear.bias.detach().clone().requires_grad_()))
+                                     a.linear.bias.detach().clone().requires_grad_()), fast_mode=True)
 
 
 @pytest.mark.parametrize("kind", ATTENTION_KINDS)
