@@ -371,6 +371,8 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     summary = {"name": cfg.name, "seed": int(cfg.seed), "policy": str(e.policy), "checkpoint": ck_path,
                "experiment": experiment if e.policy == "model" else f"{e.policy}-policy", "train_seed": train_seed,
                "attention": attention,
+               # the gate's form (model.attention_kind; null for the baselines)
+               "attention_kind": getattr(model_cfg, "attention_kind", "paper") if model_cfg is not None else None,
                # the constant A of a gate-off model (1.0: the paper's ablation; model.fixed_attention)
                "fixed_attention": float(model_cfg.fixed_attention) if model_cfg is not None and not attention else None,
                "feedback": dataclasses.asdict(model_cfg.feedback) if model_cfg is not None else None,
