@@ -346,6 +346,10 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
         if e.takeover_step is not None:  # the expert finishes the episode: its own row too
             experiment = f"{experiment}@takeover({int(e.takeover_step)})"
     faults = parse_faults(e.faults) if e.policy == "model" else []
+    for i, f in enumerate(faults):
+        if f.modality not in model_cfg.modalities:
+            raise ConfigError(f"eval.faults[{i}].modality: expected a modality of the checkpoint's model "
+                              f"({', '.join(model_cfg.modalities)}), got {f.modality!r}")
     if e.faults and e.policy != "model":
         note(f"note: eval.faults ignored for eval.policy={e.policy} (faults act on a trained policy's inputs)")
     if faults:  # a fault set: its own row, and a column of the report's robustness table
