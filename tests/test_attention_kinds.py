@@ -137,3 +137,22 @@ def test_modality_dropout_config_errors(tmp_path):
         cfg = compose(config_name="config", overrides=["+train.modality_dropout={tactile:0.5}", "model.modalities=[torque,motor]"])
         with pytest.raises(ConfigError, match=r"^train.modality_dropout.tactile: expected a modality of the model"):
             validate_all(cfg)
+
+
+def test_modality_dropout_trains_the_same_on_the_fused_path():
+    """Masked-modality training is an input transform: the fused kernels (Eq. 4's gate) give the readable
+    cell's loss and gradients on dropped inputs."""
+    torch.manual_seed(2)
+    cell = MTRNNCell.from_config(LAYOUT, CFG)
+    T = torch.rand(4, 10, D) * 1.8 - 0.9
+    x, keep = drop_modalities(T, LAYOUT, {"torque": 0.5, "tactile": 0.5}, torch.Generator().manual_seed(3))
+    assert not keep.all()
+    res = {}
+    for impl in ("fast", "plain"):
+        cell.zero_grad()
+        loss, _ = mtrnn_loss(cell, T, impl=impl, inputs=x)
+        loss.backward()
+        res[impl] = (loss.detach(), [p.grad.clone() for p in cell.parameters()])
+    torch.testing.assert_close(res["fast"][0], res["plain"][0], rtol=1e-5, atol=1e-6)
+    for gf, gp in zip(res["fast"][1], res["plain"][1]):
+        torch.testing.assert_close(gf, gp, rtol=1e-4, atol=1e-6)

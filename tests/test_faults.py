@@ -254,3 +254,39 @@ def test_scene_measures_pan_occlusion_and_doneness():
     env.close()
     assert occ[0] == 0.0 and 0.02 < max(occ) < 1.0 and all(0.0 <= o <= 1.0 for o in occ)
     assert done[-1] >= done[0] >= 0.0
+
+
+def test_faulted_evaluation_is_its_own_column_of_the_robustness_table(tmp_path):
+    """A faulted evaluation of a train run's checkpoint is not taken as that run's evaluation; the
+    robustness table puts it under its fault label beside the run's no-fault one, seeds averaged."""
+    from egg_agent.analysis.report import aggregate, evaluations_for, robustness, robustness_markdown
+    from tests.helpers import tiny_checkpoint
+    from tests.test_experiments import _compose
+
+    cfg = _compose("report.evaluate=false")
+    runs, label = [], "torque:zero@0"
+    for seed, (rate, raw, frate, fraw) in enumerate([(0.5, 2.0, 0.25, 4.0), (1.0, 0.0, 0.75, 1.0)]):
+        train_dir = tmp_path / f"train{seed}"
+        ck = tiny_checkpoint(train_dir / "checkpoints" / "final.pt", name="tiny", seed=seed)
+        runs.append({"command": "train", "dir": train_dir, "name": "tiny", "seed": seed, "summary": {}})
+        for tag, r, w, faults in (("plain", rate, raw, []), ("fault", frate, fraw, [{"modality": "torque", "kind": "zero"}])):
+            summ = {"checkpoint": str(ck), "experiment": f"tiny@faults({label})" if faults else "tiny", "train_seed": seed,
+                    "feedback_override": {}, "faults": faults, "success_rate": r,
+                    "egg": {"mean_doneness": 0.9, "raw": w, "burnt": 0.0}}
+            ev_dir = tmp_path / f"ev_{tag}{seed}"
+            ev_dir.mkdir()
+            recs = [{"ingredient": "plain", "heat": 190, "condition": "plain@190", "success": k < 4 * r,
+                     "reasons": [] if k < 4 * r else ["raw"]} for k in range(4)]
+            (ev_dir / "episodes.jsonl").write_text("".join(json.dumps(x) + "\n" for x in recs))
+            runs.append({"command": "evaluate", "dir": ev_dir, "name": "x", "seed": 0, "summary": summ})
+    items = evaluations_for(cfg, runs, tmp_path)
+    assert sorted((i["experiment"], i["seed"], i["train_dir"] is not None) for i in items) == [
+        ("tiny", 0, True), ("tiny", 1, True), (f"tiny@faults({label})", 0, False), (f"tiny@faults({label})", 1, False)]
+    table = robustness(aggregate(items))
+    assert table["columns"] == ["no fault", label] and list(table["rows"]) == ["tiny"]
+    plain, fault = table["rows"]["tiny"]["no fault"], table["rows"]["tiny"][label]
+    assert (plain["success_mean"], plain["raw"], plain["seeds"]) == (0.75, 1.0, 2)
+    assert (fault["success_mean"], fault["raw"]) == (0.5, 2.5)
+    md = robustness_markdown(table)
+    assert f"| policy | no fault | {label} |" in md and "| tiny | 75% ± 35 (0.90 / 1.0 / 0.0) | 50% ± 35 (0.90 / 2.5 / 0.0) |" in md
+    assert robustness(aggregate([i for i in items if "@faults" not in i["experiment"]])) is None

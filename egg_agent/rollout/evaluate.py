@@ -319,6 +319,9 @@ def eval_key(cfg: DictConfig) -> str:
     ev = to_container(cfg.eval)
     for k in ("checkpoint", "workers", "progress", "figures", "video", "demo_dataset", "threads", "chunk_steps"):
         ev.pop(k, None)
+    for k, off in (("faults", []), ("scene_measures", False)):  # issue 20's keys at their defaults: the key of
+        if ev.get(k) == off:  # an evaluation without them is the one it had before they existed
+            ev.pop(k)
     blob = json.dumps({"eval": ev, "env": to_container(cfg.env)}, sort_keys=True)
     return hashlib.sha1(blob.encode()).hexdigest()[:10]
 
