@@ -18,7 +18,8 @@ Writes into the run dir (every file atomically):
 * ``table.md`` / ``table.json`` -- the success table in the paper's form (Tables III/IV);
 * ``arrays/ep_XXXX.npz`` -- per-step arrays of the first ``eval.arrays_per_condition`` trials of each
   condition: attention [T, D], cs / u_cs [T, 7], cf, y_io, input (T[t]), action (policy), command (sent),
-  safety events, joint angles/torques, tactile, turner tip [T, 3] (x, y, z in the world frame); the
+  safety events, joint angles/torques, tactile, turner tip [T, 3] (x, y, z in the world frame), with
+  ``eval.scene_measures`` the pan's occluded fraction and the mean doneness [T, 1]; the
   first episode also a few head-camera frames (``frames_whole`` / ``frames_trimmed``);
 * ``figures/`` (``eval.figures``) and ``video.mp4`` (``eval.video``);
 * ``summary.json`` (via the app): ``{"episodes", "success_rate", "by_condition", "table_md", ...}``.
@@ -44,6 +45,7 @@ from egg_agent.config import feedback_overrides, to_container
 from egg_agent.errors import ConfigError
 from egg_agent.logs import note
 from egg_agent.rollout.episodes import make_schedule
+from egg_agent.rollout.faults import FAULTS_TAG, fault_label, parse_faults
 from egg_agent.rollout.runner import EpisodeAccumulator, make_actor_policy, run_schedule, state_sizes
 from egg_agent.rollout.safety import SAFETY_EVENTS
 from egg_agent.training import checkpoint as ckpt_io
@@ -54,7 +56,8 @@ class EvalPolicy(torch.nn.Module):
     checkpoint's trained policy, in eval mode; ``feedback``: ``eval.feedback``'s rates replacing the trained
     ones) or "hold" (command the current joint angles: a floor)."""
 
-    def __init__(self, ckpt_path: str | None, kind: str = "model", threads: int = 1, feedback: dict | None = None):
+    def __init__(self, ckpt_path: str | None, kind: str = "model", threads: int = 1, feedback: dict | None = None,
+                 faults: list | None = None):
         super().__init__()
         torch.set_num_threads(int(threads))
         self.kind = kind
@@ -62,7 +65,12 @@ class EvalPolicy(torch.nn.Module):
         if kind == "model":
             from egg_agent.policy.model import load_policy_checkpoint
 
-            self.policy, *_ = load_policy_checkpoint(str(ckpt_path), image_input="image", feedback=feedback)
+            self.policy, model, *_ = load_policy_checkpoint(str(ckpt_path), image_input="image", feedback=feedback)
+            if faults:  # eval.faults: on what the policy reads (egg_agent/rollout/faults.py)
+                from egg_agent.rollout.faults import FaultyPolicy, parse_faults
+
+                io, mtrnn, act = self.policy.module
+                self.policy = FaultyPolicy(io, mtrnn, act, parse_faults(faults), model.layout)
             self.policy.eval()
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
@@ -74,9 +82,10 @@ class EvalPolicy(torch.nn.Module):
 
 
 def make_eval_policy(ckpt_path: str | None, kind: str = "model", threads: int = 1,
-                     feedback: dict | None = None) -> EvalPolicy:
-    """Policy factory for the collector workers (each loads the checkpoint itself)."""
-    return EvalPolicy(ckpt_path, kind, threads, feedback)
+                     feedback: dict | None = None, faults: list | None = None) -> EvalPolicy:
+    """Policy factory for the collector workers (each loads the checkpoint itself); ``faults``: the
+    ``eval.faults`` entries as plain dicts."""
+    return EvalPolicy(ckpt_path, kind, threads, feedback, faults)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -89,6 +98,8 @@ STEP_KEYS = {
     "joint_torque": ("observation", "joint_torque"),
     "tactile": ("observation", "tactile"),
     "turner_tip": ("info", "turner_tip"),
+    "pan_occlusion": ("info", "pan_occlusion"),  # eval.scene_measures only
+    "doneness": ("info", "doneness"),  # eval.scene_measures only
     "attention": ("mtrnn", "attention"),
     "cs": ("mtrnn", "cs"),
     "u_cs": ("mtrnn", "u_cs"),
@@ -121,7 +132,8 @@ def episode_record(spec, outcome: dict, arrays: dict) -> dict:
         "commands_finite": bool(np.isfinite(cmd).all()) if cmd is not None else True,
     }
     att = arrays.get("attention")
-    if att is not None:
+    att = None if att is None else att[np.isfinite(att)]  # a non-finite fault (noise std .inf) may make A NaN
+    if att is not None and att.size:
         rec["attention_mean"] = round(float(att.mean()), 5)
         rec["attention_min"] = round(float(att.min()), 5)
         rec["attention_max"] = round(float(att.max()), 5)
@@ -198,7 +210,7 @@ def episode_keys(keep_images) -> callable:
 def run_episodes(schedule, env_cfg: dict, policy_kw: dict, workers: int, chunk: int, state_sizes: dict | None,
                  safety: dict, keep_images=(), show_progress: bool = False, threads: int = 1,
                  expert: dict | None = None, random_duration=(180, 360),
-                 takeover_step: int | None = None) -> EpisodeAccumulator:
+                 takeover_step: int | None = None, scene_measures: bool = False) -> EpisodeAccumulator:
     """Play ``schedule`` through the safety guard; returns the accumulated episodes. An actor schedule
     (mode expert / random) is driven by its in-env actor, a ``"policy"`` one by ``policy_kw``'s policy."""
     acc = EpisodeAccumulator(episode_keys(keep_images))
@@ -206,7 +218,7 @@ def run_episodes(schedule, env_cfg: dict, policy_kw: dict, workers: int, chunk: 
     pol_fn = make_actor_policy if actor else partial(make_eval_policy, **policy_kw)
     env_kwargs = dict(env_cfg=env_cfg, expert_cfg=dict(expert or {}), random_duration=tuple(random_duration),
                       safety=safety, state_sizes=state_sizes, label_expert=takeover_step is not None and not actor,
-                      takeover_step=takeover_step)
+                      takeover_step=takeover_step, scene_measures=scene_measures)
     return run_schedule(schedule, acc, env_kwargs=env_kwargs, policy_factory=pol_fn, workers=workers,
                         frames_per_worker=chunk, threads=threads, show_progress=show_progress, desc="evaluate")
 
@@ -229,12 +241,13 @@ def _save_npz(path: Path, arrays: dict) -> None:
 
 
 def write_records(run_dir: Path, schedule, acc: EpisodeAccumulator, arrays_per_condition: int,
-                  frames_episode: int | None) -> list[dict]:
+                  frames_episode: int | None, faults: list[dict] | None = None) -> list[dict]:
     records = []
     arr_dir = run_dir / "arrays"
     for spec in schedule:
         arrays = episode_arrays(acc, spec.index)
         rec = episode_record(spec, acc.outcome[spec.index], arrays)
+        rec["faults"] = list(faults or [])
         rec["arrays"] = None
         if spec.trial < arrays_per_condition or spec.index == frames_episode:
             keep = {k: v for k, v in arrays.items() if not k.startswith("image_")}
@@ -306,6 +319,9 @@ def eval_key(cfg: DictConfig) -> str:
     ev = to_container(cfg.eval)
     for k in ("checkpoint", "workers", "progress", "figures", "video", "demo_dataset", "threads", "chunk_steps"):
         ev.pop(k, None)
+    for k, off in (("faults", []), ("scene_measures", False)):  # issue 20's keys at their defaults: the key of
+        if ev.get(k) == off:  # an evaluation without them is the one it had before they existed
+            ev.pop(k)
     blob = json.dumps({"eval": ev, "env": to_container(cfg.env)}, sort_keys=True)
     return hashlib.sha1(blob.encode()).hexdigest()[:10]
 
@@ -332,11 +348,21 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
             experiment = f"{experiment}@eval.feedback(" + ",".join(f"{k}={v:g}" for k, v in sorted(fb_over.items())) + ")"
         if e.takeover_step is not None:  # the expert finishes the episode: its own row too
             experiment = f"{experiment}@takeover({int(e.takeover_step)})"
+    faults = parse_faults(e.faults) if e.policy == "model" else []
+    for i, f in enumerate(faults):
+        if f.modality not in model_cfg.modalities:
+            raise ConfigError(f"eval.faults[{i}].modality: expected a modality of the checkpoint's model "
+                              f"({', '.join(model_cfg.modalities)}), got {f.modality!r}")
+    if e.faults and e.policy != "model":
+        note(f"note: eval.faults ignored for eval.policy={e.policy} (faults act on a trained policy's inputs)")
+    if faults:  # a fault set: its own row, and a column of the report's robustness table
+        experiment = f"{experiment}{FAULTS_TAG}{fault_label(faults)})"
     env_cfg = env_config_for(cfg, model_cfg)
     mode = str(e.policy) if e.policy in ACTOR_POLICIES else "policy"
     schedule = make_schedule(e.ingredients, e.heats, e.trials, seed=int(e.seed), base=int(e.seed_base), mode=mode,
                              trial_major=False)
-    policy_kw = dict(ckpt_path=ck_path, kind=str(e.policy), threads=int(e.threads), feedback=fb_over or None)
+    policy_kw = dict(ckpt_path=ck_path, kind=str(e.policy), threads=int(e.threads), feedback=fb_over or None,
+                     faults=[f.record() for f in faults] or None)
     # head-camera frames are kept for the first episode (CAE figure, video) and the first video_episodes
     n_img = max(int(e.video_episodes) if e.video else 0, 1 if (e.figures or e.video or e.arrays_per_condition > 0) else 0)
     keep_images = {schedule[i].index for i in range(min(len(schedule), n_img))}
@@ -344,17 +370,21 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     expert = to_container(cfg.collect.expert)
     acc = run_episodes(schedule, env_cfg, policy_kw, e.workers, e.chunk_steps, sizes, safety, keep_images,
                        bool(e.progress), int(e.threads), expert, tuple(cfg.collect.random_duration),
-                       e.takeover_step if e.policy == "model" else None)
+                       e.takeover_step if e.policy == "model" else None, bool(e.scene_measures))
     frames_ep = schedule[0].index if keep_images else None
-    records = write_records(run_dir, schedule, acc, int(e.arrays_per_condition), frames_ep)
+    records = write_records(run_dir, schedule, acc, int(e.arrays_per_condition), frames_ep,
+                            faults=[f.record() for f in faults])
     title = f"Success rate ({cfg.name}, policy={e.policy})"
     summary = {"name": cfg.name, "seed": int(cfg.seed), "policy": str(e.policy), "checkpoint": ck_path,
                "experiment": experiment if e.policy == "model" else f"{e.policy}-policy", "train_seed": train_seed,
                "attention": attention,
+               # the gate's form (model.attention_kind; null for the baselines)
+               "attention_kind": getattr(model_cfg, "attention_kind", "paper") if model_cfg is not None else None,
                # the constant A of a gate-off model (1.0: the paper's ablation; model.fixed_attention)
                "fixed_attention": float(model_cfg.fixed_attention) if model_cfg is not None and not attention else None,
                "feedback": dataclasses.asdict(model_cfg.feedback) if model_cfg is not None else None,
-               "feedback_override": fb_over, "takeover_step": e.takeover_step if e.policy == "model" else None,
+               "feedback_override": fb_over, "faults": [f.record() for f in faults], "faults_label": fault_label(faults),
+               "takeover_step": e.takeover_step if e.policy == "model" else None,
                "eval_key": eval_key(cfg), "test_seeds": sorted({int(x.seed) for x in schedule}),
                **summarize(records, run_dir, title)}
     if e.figures or e.video:
