@@ -75,6 +75,11 @@ class TrainConfig:
     #: std of Gaussian noise added to the MTRNN's inputs T[t] in training (normalised units; 0 = off), the
     #: targets T[t+1] stay clean: a policy that has seen perturbed inputs drifts less in closed loop
     input_noise: float = 0.0
+    #: per-modality std of that input noise (not in the paper; {} = ``input_noise`` everywhere): keys as
+    #: ``loss_weights`` (motor, torque, tactile, image, image_whole / image_trimmed), values >= 0; a modality
+    #: not named keeps ``input_noise`` (e.g. {torque: 0.3, tactile: 0.3}: lean less on the sensors whose
+    #: baseline drifts between recordings, as the paper's real held-out log's torque and tactile do)
+    input_noise_by_modality: dict[str, float] = field(default_factory=dict)
     #: what the motor part of the target T[t+1] is: "action" (the joint command sent at step t: the sim
     #: expert's targets; in the paper's real logs the next step's angles, so the same as "joint_angle"
     #: there) or "joint_angle" (the measured angles at t+1, Eq. 11 read literally). The policy's motor
@@ -87,6 +92,15 @@ class TrainConfig:
     loss_weights: dict[str, float] = field(default_factory=dict)
     #: clip the global gradient norm (0 = off)
     grad_clip: float = 0.0
+    #: early stopping on a validation window (not in the paper; 0 = off): the last ``val_fraction`` of every
+    #: training episode's steps is left out of the MTRNN's gradient steps; every ``val_every`` epochs the
+    #: next-step error (Eq. 11, clean inputs, feedback as configured) on that window is measured, and at the
+    #: end of the mtrnn stage the MTRNN takes the weights of the epoch with the lowest one. For real logs,
+    #: where one log is all the data and no sim rollouts can select (``train.select``)
+    val_fraction: float = 0.0
+    val_every: int = 250
+    #: Adam's L2 weight decay of the MTRNN's parameters (not in the paper; 0 = off): for little data
+    weight_decay: float = 0.0
     #: write a checkpoint every N epochs of a stage (and always at the end of a stage)
     checkpoint_every: int = 500
     log_every: int = 10
@@ -337,6 +351,12 @@ def validate(cfg: DictConfig) -> None:
         _check(t[key] is None or t[key] >= 1, f"train.{key}", "a positive integer or null", t[key])
     _check(t.cae_threads >= 0, "train.cae_threads", "an integer >= 0 (0: all cores)", t.cae_threads)
     _check(t.input_noise >= 0, "train.input_noise", "a number >= 0 (0: off)", t.input_noise)
+    for k, v in (t.input_noise_by_modality or {}).items():
+        _check(k in LOSS_WEIGHT_KEYS, "train.input_noise_by_modality", f"keys from {list(LOSS_WEIGHT_KEYS)}", k)
+        _check(v >= 0, f"train.input_noise_by_modality.{k}", "a number >= 0", v)
+    _check(0 <= t.val_fraction < 0.5, "train.val_fraction", "a number in [0, 0.5) (0: off)", t.val_fraction)
+    _check(t.val_every >= 1, "train.val_every", "a positive integer", t.val_every)
+    _check(t.weight_decay >= 0, "train.weight_decay", "a number >= 0 (0: off)", t.weight_decay)
     _check(t.motor_target in MOTOR_TARGETS, "train.motor_target", f"one of {list(MOTOR_TARGETS)}", t.motor_target)
     for key in ("lr", "cae_lr"):
         _check(t[key] > 0, f"train.{key}", "a positive number", t[key])

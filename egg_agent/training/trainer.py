@@ -138,6 +138,8 @@ class Trainer:
         self.history: dict = json.loads(resume["history"]) if resume else {}
         self.epochs: dict = json.loads(resume["epochs"]) if resume else {}
         self.resume = resume
+        #: the MTRNN weights of the best validation epoch so far (``train.val_fraction``), else None
+        self.val_best: dict | None = dict(resume["val_best"]) if resume and resume.get("val_best") else None
         full = to_container(cfg)
         full["model"] = asdict(model_cfg)  # the model as built (modalities the data provides)
         self.config_json = json.dumps(full)
@@ -156,6 +158,7 @@ class Trainer:
             path, stage=stage, epoch=int(epoch), done_stages=list(self.done), model=self.model.state_dict(),
             optim=optim_state, rng=ckpt_io.rng_state(self.gen), normalizer=self.norm.state_dict(),
             config=self.config_json, history=json.dumps(self.history), epochs=json.dumps(self.epochs),
+            **({"val_best": self.val_best} if self.val_best is not None else {}),
         )
 
     def log(self, stage: str, epoch: int, metrics: dict) -> None:
@@ -263,16 +266,30 @@ class Trainer:
         if self.image_views() and "features" not in self.done:
             raise ConfigError("train.stages: the mtrnn stage needs image features: add 'features' (and 'cae')")
         T, target, mask = self.io_sequences(self.ds)
-        opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
+        opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr, weight_decay=float(t.weight_decay))
         start, optim_state = self._resume_point("mtrnn")
         if optim_state:
             opt.load_state_dict(optim_state["mtrnn"])
-        self.fit_mtrnn("mtrnn", T, target, mask, opt, start, t.mtrnn_epochs)
+        val = None
+        if float(t.val_fraction) > 0:
+            val = validation_window(mask, float(t.val_fraction))
+            mask = mask & ~val
+            note(f"validation: the last {t.val_fraction:g} of every training episode ({int(val.sum())} of "
+                 f"{int(val.sum() + mask.sum())} steps) is left out of training; early stopping on its next-step error")
+        self.fit_mtrnn("mtrnn", T, target, mask, opt, start, t.mtrnn_epochs, val=(T, target, val) if val is not None else None)
+        if val is not None:  # early stopping: the weights of the best validation epoch
+            self.model.mtrnn.load_state_dict({k[len("mtrnn."):]: v for k, v in self.val_best.items()})
+            b = self.history["validation_best"]
+            note(f"validation: the MTRNN takes epoch {b['epoch'][-1]:.0f}'s weights (validation error "
+                 f"{b['total'][-1]:.5f}; last epoch {self.history['validation']['total'][-1]:.5f})")
         self.done.append("mtrnn")
 
-    def fit_mtrnn(self, stage: str, T, target, mask, opt, start: int, epochs: int, offset: int = 0) -> None:
+    def fit_mtrnn(self, stage: str, T, target, mask, opt, start: int, epochs: int, offset: int = 0,
+                  val=None) -> None:
         """BPTT epochs ``start..epochs`` of Eq. 11 on the padded sequences (inputs ``T``, ``target``, ``mask``),
-        logged and checkpointed as ``stage`` (``offset``: epochs done before, for the log's step axis)."""
+        logged and checkpointed as ``stage`` (``offset``: epochs done before, for the log's step axis).
+        ``val``: ``(T, target, window)`` of ``train.val_fraction`` (the window's steps are not in ``mask``):
+        its next-step error every ``train.val_every`` epochs, the best weights kept in :attr:`val_best`."""
         t, d = self.cfg.train, self.cfg.data
         D = T.shape[-1]
         impl = "fast" if t.fused else "plain"
@@ -281,12 +298,13 @@ class Trainer:
         self.model.mtrnn.train()
         both_seq = torch.cat([T, target], -1)  # inputs and targets sliced together into minibatches
         weights = self.loss_weights()
+        sigma = self.input_noise()
         for epoch in range(start, epochs):
             sums, n = {}, 0
             for both, mb in self.batches(both_seq, mask, batch):
                 xb, tb = both[..., :D], both[..., D:]
-                if t.input_noise > 0:  # inputs only: the targets stay clean
-                    xb = xb + t.input_noise * torch.randn(xb.shape, generator=self.gen)
+                if sigma is not None:  # inputs only: the targets stay clean
+                    xb = xb + sigma * torch.randn(xb.shape, generator=self.gen)
                 loss, per = mtrnn_loss(self.model.mtrnn, tb, mb, impl=impl, inputs=xb, weights=weights)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -310,7 +328,44 @@ class Trainer:
             if t.select.every and ((offset + epoch + 1) % t.select.every == 0 or epoch + 1 == epochs):
                 self.select_checkpoint(stage, epoch + 1, opt)
                 self.model.mtrnn.train()
+            if val is not None and ((epoch + 1) % t.val_every == 0 or epoch + 1 == epochs):
+                self.validate(epoch + 1, *val)
+                self.model.mtrnn.train()
         bar.close()
+
+    # -- early stopping on a validation window (train.val_fraction) ---------------------------------
+    @torch.no_grad()
+    def validate(self, epoch: int, T, target, window) -> None:
+        """The next-step error on the validation ``window`` (the model run over whole episodes from their
+        start, clean inputs, eval mode; scored on the steps t+1 in the window): the curve goes to the
+        history (``validation``), the best epoch's MTRNN weights to :attr:`val_best` (saved with every
+        checkpoint, so a resumed run keeps them)."""
+        self.model.mtrnn.eval()
+        y = mtrnn_predict(self.model.mtrnn, T, impl="fast" if self.cfg.train.fused else "plain")
+        per = masked_modality_mse(y[:, :-1], target[:, 1:], window[:, 1:], io_layout(self.model_cfg))
+        if "validation_hold" not in self.history:  # the "hold" predictor on the same steps, for reference
+            hold = masked_modality_mse(T[:, :-1], target[:, 1:], window[:, 1:], io_layout(self.model_cfg))
+            self.history["validation_hold"] = {k: [float(v)] for k, v in hold.items()}
+        curve = self.history.setdefault("validation", {})
+        for k, v in (("epoch", float(epoch)), *((k, float(v)) for k, v in per.items())):
+            curve.setdefault(k, []).append(v)
+        best = self.history.setdefault("validation_best", {})
+        if not best or curve["total"][-1] < best["total"][-1]:
+            for k in curve:
+                best[k] = [curve[k][-1]]
+            self.val_best = {f"mtrnn.{k}": v.detach().clone() for k, v in self.model.mtrnn.state_dict().items()}
+
+    def input_noise(self) -> torch.Tensor | float | None:
+        """The std of the training input noise: ``train.input_noise`` (a number), or with
+        ``train.input_noise_by_modality`` a per-IO-dimension vector [D]; None where it is all 0 (off)."""
+        t = self.cfg.train
+        by = dict(t.input_noise_by_modality or {})
+        if not by:
+            return float(t.input_noise) if t.input_noise > 0 else None
+        vec = torch.full((io_layout(self.model_cfg)[-1][2],), float(t.input_noise))
+        for m, a, b in io_layout(self.model_cfg):
+            vec[a:b] = float(by.get(m, by.get("image", t.input_noise) if m.startswith("image_") else t.input_noise))
+        return vec if bool((vec > 0).any()) else None
 
     # -- rollout-based checkpoint selection ---------------------------------------------------------
     def select_checkpoint(self, stage: str, epoch: int, opt) -> None:
@@ -381,7 +436,7 @@ class Trainer:
         sizes = state_sizes(self.model.mtrnn.cell)
         demos = self.io_sequences(self.ds)
         rounds, history = [], self.history.setdefault("dagger_rounds", {})
-        opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
+        opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr, weight_decay=float(t.weight_decay))
         epoch, optim_state = self._resume_point("dagger")
         start_round, epoch0 = divmod(epoch, int(dg.epochs))
         if optim_state:
@@ -479,6 +534,18 @@ class Trainer:
                 x = ds.load_episode(i, with_features=False).get(("observation", "image", v))
                 feats.append(torch.cat([cae.encode(to_unit_float(x[j:j + chunk])) for j in range(0, x.shape[0], chunk)]))
             ds.add_features(v, feats)
+
+
+def validation_window(mask: torch.Tensor, fraction: float) -> torch.Tensor:
+    """``train.val_fraction``: bool [B, T], True on the last ``ceil(fraction * n)`` valid steps of every
+    episode (n its length; at least 2 steps, and at least 2 left to train on)."""
+    lengths = mask.sum(1)
+    n_val = torch.clamp(torch.ceil(lengths.double() * fraction).long(), min=2)
+    if bool((lengths - n_val < 2).any()):
+        raise ConfigError(f"train.val_fraction: {fraction:g} leaves fewer than 2 training steps in an episode "
+                          f"of {int(lengths.min())} steps")
+    steps = torch.arange(mask.shape[1])[None]
+    return mask & (steps >= (lengths - n_val)[:, None])
 
 
 def cat_padded(parts) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -584,7 +651,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         "stages": stages,
         "epochs": {s: int(trainer.epochs.get(s, 0)) for s in ("cae", "mtrnn", "dagger") if s in stages},
         "final_loss": {s: {k: v[-1] for k, v in h.items()} for s, h in trainer.history.items()
-                       if s not in ("dagger_rounds", "selection", "selection_best")},
+                       if s not in ("dagger_rounds", "selection", "selection_best", "validation", "validation_best",
+                                 "validation_hold")},
         "checkpoint": str(final),
         "cae_from": cae_from,  # the checkpoint whose CAEs this run started from (train.cae_from)
         "modalities": model_cfg.modalities,
@@ -600,6 +668,11 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         summary["selection"] = {"curve": trainer.history["selection"],
                                 "chosen": {"epoch": int(b["epoch"][-1]), "success_rate": b["success_rate"][-1],
                                            "checkpoint": str(run_dir / "checkpoints" / "best.pt")}}
+    if "validation" in trainer.history:  # train.val_fraction: the curve and the epoch whose weights were kept
+        summary["validation"] = {"fraction": float(t.val_fraction), "curve": trainer.history["validation"],
+                                 "chosen": {k: v[-1] for k, v in trainer.history["validation_best"].items()},
+                                 "hold": {k: v[-1] for k, v in trainer.history["validation_hold"].items()}}
+        summary["validation"]["chosen"]["epoch"] = int(summary["validation"]["chosen"]["epoch"])
     if "dagger_rounds" in trainer.history:  # per round: its beta and how the mixed policy did in its rollouts
         summary["dagger"] = trainer.history["dagger_rounds"]
     next_step = {}
