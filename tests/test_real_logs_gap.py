@@ -96,14 +96,121 @@ def test_out_of_range_setting_is_checked():
         dataset_from_config(DataConfig(eval_dirs=["/nonexistent"], out_of_range="clip"), "eval")
 
 
-def test_only_real_logs_clips():
+def _compose(*overrides):
     register()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["command=train", *overrides])
+    GlobalHydra.instance().clear()
+    return cfg
+
+
+def test_only_real_logs_clips():
     for p in sorted((conf_dir() / "experiment").glob("*.yaml")):
-        GlobalHydra.instance().clear()
-        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-            cfg = compose(config_name="config", overrides=["command=train", f"+experiment={p.stem}"])
-        GlobalHydra.instance().clear()
-        assert cfg.data.out_of_range == ("clip" if p.stem == "real_logs" else "keep"), p.stem
+        cfg = _compose(f"+experiment={p.stem}")
+        assert cfg.data.out_of_range == ("clip" if p.stem.startswith("real_logs") else "keep"), p.stem
+        new_keys = (cfg.train.val_fraction, dict(cfg.train.input_noise_by_modality), cfg.train.weight_decay)
+        assert new_keys == (0.0, {}, 0.0), p.stem  # off everywhere (real_logs_robust was chosen with them)
+
+
+def test_real_logs_robust_is_real_logs_with_the_chosen_recipe():
+    base, robust = _compose("+experiment=real_logs"), _compose("+experiment=real_logs_robust")
+    assert dict(robust.model.feedback) == {"motor": 0.0, "torque": 0.0, "tactile": 0.0, "image": 0.0}
+    assert (robust.model.mtrnn.tau_cf, robust.train.lr, robust.train.mtrnn_epochs) == (1.0, 0.001, 3000)
+    assert dict(base.model.feedback) == {"motor": 0.8, "torque": 0.6, "tactile": 0.6, "image": 0.6}
+    assert (base.model.mtrnn.tau_cf, base.train.lr, base.train.mtrnn_epochs) == (5.0, 0.01, 30000)
+    for key in ("paths", "eval_dirs", "slice_len", "batch_episodes", "out_of_range"):
+        assert robust.data[key] == base.data[key], key
+
+
+def test_new_training_keys_are_checked():
+    from egg_agent.config import validate
+
+    for override, field in (("+train.input_noise_by_modality={gripper:0.1}", "train.input_noise_by_modality"),
+                            ("+train.input_noise_by_modality={torque:-0.1}", "train.input_noise_by_modality.torque"),
+                            ("train.val_fraction=0.5", "train.val_fraction"),
+                            ("train.val_every=0", "train.val_every"),
+                            ("train.weight_decay=-1", "train.weight_decay")):
+        with pytest.raises(ConfigError, match=rf"^{field}: expected"):
+            validate(_compose(override))
+
+
+def _trainer(tmp_path, log, *overrides):
+    """A Trainer on the log folder ``log``, as ``train`` builds it (no stage run yet)."""
+    from egg_agent.policy.model import build_model
+    from egg_agent.training.trainer import Trainer, make_model_config, open_data, seed_everything
+
+    cfg = _compose(f"data.paths=[{log}]", f"data.cache_dir={tmp_path / 'cache'}", "train.progress=false",
+                   "train.log_every=1", *overrides)
+    run_dir = tmp_path / "run"
+    gen = seed_everything(int(cfg.seed))
+    ds = open_data(cfg, "train", run_dir)
+    model_cfg = make_model_config(cfg, ds)
+    model = build_model(model_cfg)
+    return Trainer(cfg, run_dir, ds, model, model_cfg, ds.fit_normalizer(cfg.data.norm, save=False), gen, None)
+
+
+def test_input_noise_by_modality_perturbs_only_the_named_modalities(tmp_path, monkeypatch):
+    """``train.input_noise_by_modality``: the MTRNN reads T[t] + sigma_m * N(0, 1) in training, sigma per
+    modality (``train.input_noise`` for those not named), the targets clean; on the paper's training log."""
+    import egg_agent.training.trainer as trainer_mod
+    from egg_agent.policy.io import io_layout
+
+    logs = require_paper_logs()
+    tr = _trainer(tmp_path, logs / "train_normal_4_1", "train.mtrnn_epochs=1", "data.batch_episodes=1",
+                  "+train.input_noise_by_modality={torque:0.5,image:0.2}")
+    seen, loss = [], trainer_mod.mtrnn_loss
+
+    def spy(mtrnn, t_seq, mask=None, impl="fast", inputs=None, weights=None):
+        seen.append((t_seq.clone(), inputs.clone()))
+        return loss(mtrnn, t_seq, mask, impl=impl, inputs=inputs, weights=weights)
+
+    monkeypatch.setattr(trainer_mod, "mtrnn_loss", spy)
+    tr.stage_mtrnn()
+    (target, inputs), = seen  # one episode, one batch
+    noise = inputs - target
+    want = {"image_whole": 0.2, "image_trimmed": 0.2, "torque": 0.5, "tactile": 0.0, "motor": 0.0}
+    for m, a, b in io_layout(tr.model_cfg):
+        sd = float(noise[..., a:b].std())
+        if want[m] == 0:
+            assert float(noise[..., a:b].abs().max()) == 0.0, m
+        else:
+            assert sd == pytest.approx(want[m], rel=0.1), m
+
+
+def _tail_twins(tmp_path, n_val=10):
+    """Two sensor-only logs of 40 steps that differ only in their last ``n_val`` steps (copies of other head
+    rows in each, so the min-max normaliser -- fitted on the whole log -- is the same for both)."""
+    out = []
+    for k, src in enumerate((slice(0, n_val + 1), slice(10, 11 + n_val))):
+        folder = tmp_path / f"log{k}"
+        S = write_log(folder, T=40, seed=0, images=False, features=False)["sensor"]  # 41 sensor rows
+        S[40 - n_val:] = S[src]
+        (folder / SENSOR_FILE).write_text(_rows(S))
+        out.append(folder)
+    return out
+
+
+def test_validation_window_is_never_trained_on_and_the_best_epoch_is_kept(tmp_path):
+    """``train.val_fraction``: the last steps of every training episode are left out of the gradient steps
+    (two logs that differ only there train identically), the validation curve is measured every
+    ``train.val_every`` epochs, and the MTRNN ends with the weights of its lowest point."""
+    runs = []
+    for i, log in enumerate(_tail_twins(tmp_path)):
+        tr = _trainer(tmp_path / f"t{i}", log, "train.mtrnn_epochs=6", "train.val_fraction=0.25", "train.val_every=2",
+                      "train.lr=0.01")
+        tr.stage_mtrnn()
+        runs.append(tr)
+    a, b = runs
+    assert a.history["mtrnn"]["total"] == b.history["mtrnn"]["total"]  # bit-identical training
+    assert a.history["validation"]["epoch"] == [2.0, 4.0, 6.0]
+    assert a.history["validation"]["total"] != b.history["validation"]["total"]  # the window differs
+    for tr in runs:
+        curve, best = tr.history["validation"], tr.history["validation_best"]
+        i = min(range(3), key=lambda j: curve["total"][j])
+        assert best["epoch"] == [curve["epoch"][i]] and best["total"] == [curve["total"][i]]
+        for k, v in tr.model.mtrnn.state_dict().items():
+            assert torch.equal(v, tr.val_best[f"mtrnn.{k}"]), k
 
 
 def test_paper_held_out_log_is_clipped_to_the_training_range(tmp_path):
@@ -129,6 +236,23 @@ def test_paper_held_out_log_is_clipped_to_the_training_range(tmp_path):
         assert float(after.min()) >= lo - 1e-6 and float(after.max()) <= hi + 1e-6
         inside = ~norm.outside(m, raw.get(key))
         assert torch.equal(td.get(key)[inside], raw.get(key)[inside])
+
+
+def test_real_logs_robust_run_reports_its_validation_curve(cli):
+    """Through the train command: ``train.val_fraction`` reports the curve, the hold errors on the same window
+    and the epoch whose weights the run kept; the checkpoint carries them (a resumed run keeps them)."""
+    require_paper_logs()
+    r = cli("train", "+experiment=real_logs_robust", "train.mtrnn_epochs=4", "train.val_fraction=0.2",
+            "train.val_every=2", "data.eval_dirs=[]", "train.progress=false")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "validation: the last 0.2 of every training episode (106 of 529 steps)" in r.stderr
+    v = r.summary["validation"]
+    assert v["fraction"] == 0.2 and v["curve"]["epoch"] == [2.0, 4.0]
+    assert v["chosen"]["epoch"] in (2, 4) and v["chosen"]["total"] == min(v["curve"]["total"])
+    assert set(v["hold"]) >= {"total", "motor", "torque", "tactile", "image"}
+    assert "validation" not in r.summary["final_loss"]
+    ck = torch.load(r.run_dir / "checkpoints" / "final.pt", weights_only=True)
+    assert {k[len("mtrnn."):] for k in ck["val_best"]} == {k[len("mtrnn."):] for k in ck["model"] if k.startswith("mtrnn.")}
 
 
 def test_real_logs_run_scores_the_clipped_held_out_log(cli):
