@@ -254,6 +254,19 @@ def test_real_logs_robust_run_reports_its_validation_curve(cli):
     ck = torch.load(r.run_dir / "checkpoints" / "final.pt", weights_only=True)
     assert {k[len("mtrnn."):] for k in ck["val_best"]} == {k[len("mtrnn."):] for k in ck["model"] if k.startswith("mtrnn.")}
 
+    # deployed, the policy of a data.out_of_range=clip run reads its sensors as the held-out log was read
+    from tensordict import TensorDict
+
+    from egg_agent.policy.model import load_policy_checkpoint
+
+    policy, _, _, norm = load_policy_checkpoint(ck, image_input="feature")
+    mn, mx = (t.clone() for t in norm.stats["tactile"])
+    mx[1] += 100.0 * (mx[1] - mn[1])  # far above the training range
+    td = TensorDict({TACTILE: torch.stack([mn, mx]), TORQUE: torch.stack(list(norm.stats["torque"])),
+                     JOINT: torch.stack(list(norm.stats["motor"]))}, batch_size=[2])
+    y = policy[0][0](td).get(("normalized", "tactile"))
+    assert torch.allclose(y[0], torch.full((4,), -0.85)) and float(y[1, 1]) == pytest.approx(0.85)
+
 
 def test_real_logs_run_scores_the_clipped_held_out_log(cli):
     """Through the train command: the held-out "hold" errors are those of the clipped, normalised log."""

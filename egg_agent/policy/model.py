@@ -70,11 +70,15 @@ def _denormalize_terms(normalizer: Normalizer, modality: str):
 
 class NormalizeSensors(TensorDictModuleBase):
     """Min-max normalisation of the sensor modalities (paper, "Task setting"): raw -> ("normalized", m);
-    the normaliser's map evaluated as (x - min) * scale + lo (two tensor ops per modality)."""
+    the normaliser's map evaluated as (x - min) * scale + lo (two tensor ops per modality). ``clip``: values
+    outside the training range are clamped to the target interval (``data.out_of_range=clip``, so a policy
+    trained that way reads its sensors at deployment as its held-out log was read; docs/design.md, "Real
+    robot log format")."""
 
-    def __init__(self, normalizer: Normalizer, modalities):
+    def __init__(self, normalizer: Normalizer, modalities, clip: bool = False):
         super().__init__()
         self.normalizer = normalizer
+        self.clip = bool(clip)
         self.modalities = [m for m in modalities if m in SENSOR_KEYS]
         missing = [m for m in self.modalities if m not in normalizer.stats]
         if missing:
@@ -87,7 +91,10 @@ class NormalizeSensors(TensorDictModuleBase):
         for m, src, dst in zip(self.modalities, self.in_keys, self.out_keys):
             x = td.get(src).to(torch.float32)
             mn, scale, offset = (v.to(x.device) for v in self._terms[m])
-            td.set(dst, torch.addcmul(offset, x - mn, scale))
+            y = torch.addcmul(offset, x - mn, scale)
+            if self.clip:
+                y = y.clamp(*self.normalizer.ranges[m])
+            td.set(dst, y)
         return td
 
 
@@ -121,7 +128,7 @@ class MotorAction(nn.Module):
 
 def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None = None,
                    image_input: str | None = None, inference: bool = False,
-                   inference_weights: str | None = None) -> TensorDictSequential:
+                   inference_weights: str | None = None, clip: bool = False) -> TensorDictSequential:
     """normalise -> (CAE encoders) -> T[t]: the part of the policy in front of the MTRNN.
 
     Training can run it on a [B, T] tensordict of demonstrations to get T (``("mtrnn", "input")``).
@@ -132,10 +139,11 @@ def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | N
     ``inference=True`` (deployment only; the result has no trainable encoder): the views are encoded by
     one :class:`~egg_agent.policy.cae.DeployedEncoders` whose big FC weights are compressed to
     ``inference_weights`` (default ``cfg.inference_weights``, see :mod:`egg_agent.policy.fast.quant`).
+    ``clip``: sensor values outside the training range are clamped to it (:class:`NormalizeSensors`).
     """
     image_input = cfg.image_input if image_input is None else image_input
     layout = io_layout(cfg)
-    parts: list[TensorDictModuleBase] = [NormalizeSensors(normalizer, [m for m, _, _ in layout])]
+    parts: list[TensorDictModuleBase] = [NormalizeSensors(normalizer, [m for m, _, _ in layout], clip=clip)]
     if image_input == "image":
         views = [IMAGE_VIEWS[m] for m, _, _ in layout if m in IMAGE_VIEWS]
         if views and model is None:
@@ -155,7 +163,7 @@ def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | N
 
 def make_policy(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None = None,
                 image_input: str | None = None, inference: bool = False,
-                inference_weights: str | None = None) -> TensorDictSequential:
+                inference_weights: str | None = None, clip: bool = False) -> TensorDictSequential:
     """The full policy (a new :class:`EggModel` from ``cfg`` when ``model`` is None).
 
     Writes ``"action"`` (radians) and the MTRNN outputs/state keys; needs ``"is_init"`` (InitTracker)
@@ -167,7 +175,7 @@ def make_policy(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None
     model's own (fp32, shared) and ``model`` is left unchanged. Inference only: do not train it.
     """
     model = build_model(cfg) if model is None else model
-    io = make_io_module(cfg, normalizer, model, image_input, inference, inference_weights)
+    io = make_io_module(cfg, normalizer, model, image_input, inference, inference_weights, clip)
     act = TensorDictModule(MotorAction(normalizer, model.layout), in_keys=[OUT_KEYS["y_io"]], out_keys=[ACTION_KEY])
     return TensorDictSequential(io, model.mtrnn, act)
 
@@ -182,6 +190,14 @@ def checkpoint_model_config(ckpt: Mapping):
     if isinstance(conf.get("cae"), Mapping) and "latent_norm" not in conf["cae"]:
         conf["cae"] = {**conf["cae"], "latent_norm": "none"}
     return model_config_from_dict(conf)
+
+
+def checkpoint_out_of_range(ckpt: Mapping) -> str:
+    """The ``data.out_of_range`` a checkpoint was trained with ("keep" where its config has none)."""
+    conf = ckpt["config"]
+    if isinstance(conf, str):
+        conf = json.loads(conf)
+    return str((conf.get("data") or {}).get("out_of_range", "keep"))
 
 
 def with_feedback(model_cfg, overrides: Mapping[str, float] | None):
@@ -215,11 +231,15 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
 
     ``feedback`` replaces some of the trained feedback rates (Eq. 10's alpha, see :func:`with_feedback`):
     the returned ``model_cfg`` and the MTRNN cell's ``alpha`` then carry the new rates.
+
+    A model trained with ``data.out_of_range=clip`` clamps its sensor inputs to the training range
+    (:class:`NormalizeSensors`), as its held-out data were read.
     """
     ckpt = path_or_ckpt
     if not isinstance(ckpt, Mapping):
         ckpt = torch.load(ckpt, map_location=map_location, weights_only=True, mmap=True)
     model_cfg = checkpoint_model_config(ckpt)
+    clip = checkpoint_out_of_range(ckpt) == "clip"
     normalizer = Normalizer.from_state_dict(ckpt["normalizer"])
     with torch.device("meta"):
         model = build_model(model_cfg)
@@ -228,7 +248,7 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
         model.load_state_dict(sd, assign=True)
         policy = None
     else:  # a state_dict of the (training-composition) policy (it shares the model's parameters)
-        policy = make_policy(model_cfg, normalizer, model, image_input)
+        policy = make_policy(model_cfg, normalizer, model, image_input, clip=clip)
         policy.load_state_dict(sd, assign=True)
     if feedback:
         model_cfg = with_feedback(model_cfg, feedback)
@@ -237,5 +257,5 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
     model.eval()
     if inference or policy is None:
         policy = make_policy(model_cfg, normalizer, model, image_input, inference=inference,
-                             inference_weights=inference_weights)
+                             inference_weights=inference_weights, clip=clip)
     return policy, model, model_cfg, normalizer
