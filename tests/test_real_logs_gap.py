@@ -238,6 +238,29 @@ def test_paper_held_out_log_is_clipped_to_the_training_range(tmp_path):
         assert torch.equal(td.get(key)[inside], raw.get(key)[inside])
 
 
+def test_validation_survives_a_resume(tmp_path):
+    """A run resumed from a mid-stage checkpoint ends with the same validation curve, chosen epoch and
+    weights as one never stopped (``val_best`` and the curve travel in the checkpoint)."""
+    from egg_agent.training import checkpoint as ckpt_io
+    from egg_agent.training.trainer import Trainer
+
+    log = _tail_twins(tmp_path)[0]
+    args = ("train.mtrnn_epochs=6", "train.val_fraction=0.25", "train.val_every=2", "train.checkpoint_every=4",
+            "train.lr=0.01")
+    full = _trainer(tmp_path / "full", log, *args)
+    full.stage_mtrnn()
+    ck = ckpt_io.load(tmp_path / "full" / "run" / "checkpoints" / "last.pt")  # epoch 4 of 6
+    assert (ck["stage"], ck["epoch"]) == ("mtrnn", 4) and "val_best" in ck
+    fresh = _trainer(tmp_path / "resumed", log, *args)
+    fresh.model.load_state_dict(ck["model"])
+    resumed = Trainer(fresh.cfg, fresh.run_dir, fresh.ds, fresh.model, fresh.model_cfg, fresh.norm, fresh.gen, ck)
+    resumed.stage_mtrnn()
+    assert resumed.history["validation"] == full.history["validation"]
+    assert resumed.history["validation_best"] == full.history["validation_best"]
+    for k, v in full.model.mtrnn.state_dict().items():
+        assert torch.equal(resumed.model.mtrnn.state_dict()[k], v), k
+
+
 def test_real_logs_robust_run_reports_its_validation_curve(cli):
     """Through the train command: ``train.val_fraction`` reports the curve, the hold errors on the same window
     and the epoch whose weights the run kept; the checkpoint carries them (a resumed run keeps them)."""

@@ -323,13 +323,13 @@ class Trainer:
                 self.log(stage, offset + epoch + 1, metrics)
             bar.update(1)
             bar.set_postfix(loss=f"{metrics['total']:.5f}")
+            if val is not None and ((epoch + 1) % t.val_every == 0 or epoch + 1 == epochs):
+                self.validate(epoch + 1, *val)  # before the checkpoint: a resumed run starts after this epoch
+                self.model.mtrnn.train()
             if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < epochs:
                 self.save(stage, epoch + 1, {"mtrnn": opt.state_dict()})
             if t.select.every and ((offset + epoch + 1) % t.select.every == 0 or epoch + 1 == epochs):
                 self.select_checkpoint(stage, epoch + 1, opt)
-                self.model.mtrnn.train()
-            if val is not None and ((epoch + 1) % t.val_every == 0 or epoch + 1 == epochs):
-                self.validate(epoch + 1, *val)
                 self.model.mtrnn.train()
         bar.close()
 
