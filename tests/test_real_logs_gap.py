@@ -5,7 +5,10 @@ The paper's held-out log ``test_normal_4_1`` normalises (with the training log's
 torque and tactile -- 47% of its tactile values lie outside the training range -- where the MTRNN's tanh
 outputs cannot follow and which it never saw as inputs. ``data.out_of_range=clip`` (the ``real_logs``
 experiment's setting; "keep" elsewhere) clamps them to the training range, i.e. the normalised values to the
-target interval, and the held-out dataset's notes name the file and how many values were clipped.
+target interval, and the held-out dataset's notes name the file and how many values were clipped; a policy
+trained so clamps its sensor inputs at deployment too. The remedies ``real_logs_robust`` was chosen with
+(docs/results.md, "Real logs: the held-out gap"): ``train.val_fraction`` (early stopping on the end of the
+training log, never trained on), ``train.input_noise_by_modality``, ``train.weight_decay``.
 """
 
 from __future__ import annotations
