@@ -38,7 +38,27 @@ def test_results_table_pools_a_seeds_parts_and_writes_the_block(tmp_path, cli):
     assert r.returncode == 0, r.stderr[-2000:]
     assert results_block(md) == table and md.read_text().endswith("\n\nrest\n")
     (row / "bad.json").write_text("{}")
-    with pytest.raises(DataError, match="bad.json: not an evaluate summary"):
+    with pytest.raises(DataError, match="bad.json: neither an evaluate summary"):
         results_table(tmp_path / "results")
     with pytest.raises(DataError, match="no .* block"):
         write_results_block(tmp_path / "nothing.md" if (tmp_path / "nothing.md").write_text("x") else md, table)
+
+
+def test_real_log_rows_make_a_next_step_table(tmp_path):
+    """Train summaries with next_step_mse (the real logs) are rows of their own table: mean ± sd over seeds
+    of the model, beside hold, on the training and the held-out log; a row mixing kinds is an error."""
+    row = tmp_path / "results" / "logs"
+    row.mkdir(parents=True)
+    for seed, motor in ((0, 0.01), (1, 0.03)):
+        mse = {"model": {"motor": motor, "torque": 0.1}, "hold": {"motor": 0.05, "torque": 0.2}}
+        (row / f"seed{seed}.json").write_text(json.dumps({"name": "real_logs", "seed": seed,
+                                                          "next_step_mse": {"train": mse, "eval": mse}}))
+    table = results_table(tmp_path / "results")
+    lines = [x for x in table.splitlines() if x.startswith("| logs")]
+    assert len(lines) == 4
+    model_train = [x for x in lines if "| training | model |" in x][0]
+    assert "0.0200 ± 0.0141" in model_train and "0.1000 ± 0.0000" in model_train and model_train.endswith("| 2 |")
+    assert [x for x in lines if "| held-out | hold |" in x][0].count("0.0500") == 1
+    (row / "e.json").write_text(json.dumps(_summary(1, 2, 0, {"home": 2})))
+    with pytest.raises(DataError, match="mixes"):
+        results_table(tmp_path / "results")

@@ -1,7 +1,7 @@
 """The headline results table, regenerated from committed ``summary.json`` files (``results/``).
 
-Layout: one folder per row, ``results/<row>/``, holding the ``evaluate`` summaries of that row (one or
-more per training seed: ``seed<k>[-<part>].json``; the parts of one seed -- evaluations on further test
+Layout: one folder per row, ``results/<row>/``, holding the ``evaluate`` summaries of that row (or, for
+the real robot logs, ``train`` summaries with ``next_step_mse``: a second table) (one or more per training seed: ``seed<k>[-<part>].json``; the parts of one seed -- evaluations on further test
 seeds -- are pooled; a baseline has no training seed) and ``command.txt``, the commands that made them. :func:`results_table` aggregates each row (success per seed, mean +- sd over seeds, how the
 episodes ended) into a markdown table; :func:`write_results_block` puts it between the
 ``<!-- results:begin -->`` / ``<!-- results:end -->`` markers of a markdown file (``docs/results.md``):
@@ -40,15 +40,56 @@ def load_rows(results_dir: Path) -> list[dict]:
                 s = json.loads(f.read_text())
             except ValueError as err:
                 raise DataError(f"{f}: not a JSON summary ({err})") from None
-            if "success_rate" not in s or "episodes" not in s:
-                raise DataError(f"{f}: not an evaluate summary (no success_rate / episodes)")
+            kind = summary_kind(s)
+            if kind is None:
+                raise DataError(f"{f}: neither an evaluate summary (success_rate, episodes) nor a train summary "
+                                "with next_step_mse")
             summaries.append(s)
         if not summaries:
             continue
+        kinds = {summary_kind(x) for x in summaries}
+        if len(kinds) > 1:
+            raise DataError(f"{d}: mixes evaluate and train summaries in one row")
         cmd = d / "command.txt"
-        rows.append({"row": d.name, "summaries": summaries,
+        rows.append({"row": d.name, "kind": kinds.pop(), "summaries": summaries,
                      "command": cmd.read_text().strip() if cmd.is_file() else ""})
     return rows
+
+
+def summary_kind(s: dict) -> str | None:
+    """``"evaluate"`` (closed-loop success), ``"next_step"`` (a train summary with ``next_step_mse``: the
+    real logs' open-loop prediction error), or None."""
+    if isinstance(s, dict) and "success_rate" in s and "episodes" in s:
+        return "evaluate"
+    if isinstance(s, dict) and isinstance(s.get("next_step_mse"), dict):
+        return "next_step"
+    return None
+
+
+def next_step_table(rows: list[dict]) -> list[str]:
+    """Rows of train summaries: the next-step MSE per modality (normalised units), mean ± sd over the
+    training seeds, against holding the last value, on the training log and on the held-out log."""
+    mods = ["motor", "torque", "tactile", "image"]
+    lines = ["| row | experiment | log | predictor | " + " | ".join(mods) + " | seeds |",
+             "|---|---|---|---|" + "---|" * len(mods) + "---|"]
+    for r in rows:
+        ss = r["summaries"]
+        exp = ss[0].get("name", "")
+        for split, label in (("train", "training"), ("eval", "held-out")):
+            parts = [s["next_step_mse"].get(split) for s in ss]
+            if not all(parts):
+                continue
+            for pred in ("model", "hold"):
+                cells = []
+                for m in mods:
+                    xs = [float(p[pred][m]) for p in parts if m in p.get(pred, {})]
+                    if not xs:
+                        cells.append("")
+                        continue
+                    mu, sd = _mean_sd(xs)
+                    cells.append(f"{mu:.4f}" + (f" ± {sd:.4f}" if len(xs) > 1 and pred == "model" else ""))
+                lines.append(f"| {r['row']} | `{exp}` | {label} | {pred} | " + " | ".join(cells) + f" | {len(ss)} |")
+    return lines
 
 
 def results_table(results_dir: Path) -> str:
@@ -56,7 +97,10 @@ def results_table(results_dir: Path) -> str:
     lines = ["| row | experiment | success per training seed | mean ± sd over seeds | episodes | how they end | test seeds |",
              "|---|---|---|---|---|---|---|"]
     cmds = []
-    for r in load_rows(results_dir):
+    rows = load_rows(results_dir)
+    for r in rows:
+        if r["kind"] != "evaluate":
+            continue
         ss = r["summaries"]
         by_seed: dict = {}
         for s in ss:  # the evaluations of one training seed pooled
@@ -75,6 +119,11 @@ def results_table(results_dir: Path) -> str:
         exp = ss[0].get("experiment") or ss[0].get("name", "")
         rate = f"**{m:.0f}% ± {sd:.0f}**" if len(by_seed) > 1 else f"**{m:.0f}%** (one seed)"
         lines.append(f"| {r['row']} | `{exp}` | {', '.join(per)} | {rate} | {n} | {how} | {seed_txt} |")
+    ns = [r for r in rows if r["kind"] == "next_step"]
+    if ns:
+        lines += ["", "Real robot logs, next-step prediction error (MSE, normalised units; `hold` = the last value):", "",
+                  *next_step_table(ns)]
+    for r in rows:
         if r["command"]:
             cmds.append(f"- `{r['row']}`:\n" + "\n".join(f"  `{c}`" for c in r["command"].splitlines() if c.strip()))
     return "\n".join(lines + ([""] + ["Commands:"] + cmds if cmds else [])) + "\n"
