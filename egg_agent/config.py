@@ -20,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from egg_agent.data.config import DataConfig, validate_data_config
 from egg_agent.errors import ConfigError
-from egg_agent.policy.config import ModelConfig
+from egg_agent.policy.config import ModelConfig, PolicyConfig
 from envs.config import EnvConfig
 
 STAGES = ("cae", "features", "mtrnn", "dagger")
@@ -260,6 +260,8 @@ class EggConfig:
     seed: int = 0
     env: EnvConfig = field(default_factory=EnvConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
+    #: the learning algorithm of the policy stage (the ``policy`` group: mtrnn | act | bc_rnn)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
     data: DataConfig = field(default_factory=DataConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     collect: CollectConfig = field(default_factory=CollectConfig)
@@ -326,6 +328,7 @@ def _validate_expert(overrides) -> None:
 def validate(cfg: DictConfig) -> None:
     """Range checks the schema's types cannot express; raises ConfigError naming the key."""
     from egg_agent.policy.config import validate as validate_model
+    from egg_agent.policy.config import validate_policy
 
     t = cfg.train
     for s in t.stages:
@@ -374,6 +377,12 @@ def validate(cfg: DictConfig) -> None:
     for k, v in feedback_overrides(e).items():
         _check(0.0 <= v <= 1.0, f"eval.feedback.{k}", "a number in [0, 1] or null (the checkpoint's rate)", v)
     validate_model(cfg.model)
+    validate_policy(cfg.policy)
+    if cfg.policy.name != "mtrnn":
+        _check(not ("dagger" in t.stages and dg.rounds > 0), "train.dagger",
+               f"policy=mtrnn (DAgger is MTRNN-only for now; policy is {cfg.policy.name})", cfg.policy.name)
+        _check(not feedback_overrides(e), "eval.feedback",
+               f"null with policy={cfg.policy.name} (Eq. 10's feedback rates are the MTRNN's)", dict(feedback_overrides(e)))
     validate_data_config(cfg.data)
 
 

@@ -37,6 +37,7 @@ from egg_agent.analysis.tables import success_table
 from egg_agent.atomic import atomic_path, write_json, write_text
 from egg_agent.errors import ConfigError
 from egg_agent.logs import note
+from egg_agent.policy.registry import policy_label
 
 ORDER = ("paper", "paper_cpu", "quickstart", "smoke", "real_logs", "default")
 
@@ -61,7 +62,11 @@ def find_runs(root: Path) -> list[dict]:
         if summ is None or not conf.is_file():
             continue
         c = OmegaConf.load(conf)
-        out.append({"dir": d, "command": str(c.get("command", "")), "name": str(c.get("name", "default")),
+        name = str(c.get("name", "default"))
+        policy = str((c.get("policy") or {}).get("name", "mtrnn"))
+        out.append({"dir": d, "command": str(c.get("command", "")), "name": name,
+                    # a train run's row: its experiment, with the policy where it is not the MTRNN
+                    "label": policy_label(name, policy) if str(c.get("command", "")) == "train" else name,
                     "seed": int(c.get("seed", 0)), "summary": summ})
     return out
 
@@ -103,7 +108,7 @@ def evaluations_for(cfg: DictConfig, runs: list[dict], out_dir: Path) -> list[di
                 hit = hit or by_ckpt.get(_ckpt_key(alt))
         if hit is not None:
             used.add(str(hit["dir"]))
-            items.append({"experiment": t["name"], "seed": t["seed"], "eval_dir": hit["dir"], "summary": hit["summary"],
+            items.append({"experiment": t["label"], "seed": t["seed"], "eval_dir": hit["dir"], "summary": hit["summary"],
                           "train_dir": t["dir"]})
             continue
         edir = t["dir"] / f"evaluation-{key}"
@@ -113,7 +118,7 @@ def evaluations_for(cfg: DictConfig, runs: list[dict], out_dir: Path) -> list[di
                 note(f"note: {t['dir']}: no evaluation (report.evaluate=false), skipped")
                 continue
             summ = evaluate_checkpoint(cfg, ck, edir, video=not items and bool(cfg.eval.video))
-        items.append({"experiment": t["name"], "seed": t["seed"], "eval_dir": edir, "summary": summ, "train_dir": t["dir"]})
+        items.append({"experiment": t["label"], "seed": t["seed"], "eval_dir": edir, "summary": summ, "train_dir": t["dir"]})
     for r in evals:
         if str(r["dir"]) in used:
             continue

@@ -5,12 +5,14 @@
 #   feedback:  paper (0.8 motor / 0.6 others) | low | high          (Eq. 10's feedback rates)
 #   budget:    paper | cpu | quickstart   (epochs, data and evaluation sizes; chosen by the experiments)
 #   demos:     imitable                   (collect.expert settings a regression policy can imitate)
+#   policy:    mtrnn (the paper's model) | act | bc_rnn   (what the policy stage trains; CAEs shared)
 # Experiments (+experiment=NAME, experiment/) are thin compositions of these groups.
 defaults:
   - egg_schema
   - env: null
   - attention: gate
   - feedback: paper
+  - policy: mtrnn
   - _self_
 
 seed: 0

@@ -97,6 +97,133 @@ class ModelConfig:
     inference_min_numel: int = 65536
 
 
+#: The learning algorithms of the ``policy`` config group (one class per algorithm, robomimic's algo/
+#: style: :mod:`egg_agent.policy.registry`). "mtrnn" is the paper's model (``model.mtrnn``).
+POLICY_NAMES = ("mtrnn", "act", "bc_rnn")
+BC_RNN_LOSSES = ("l2", "l1")
+
+
+@dataclass
+class ACTConfig:
+    """ACT (Zhao et al. 2023, action chunking with transformers) through torchrl's ``ACTModel`` / ``ACTLoss``
+    (:mod:`egg_agent.policy.act`), sized for a 2-core CPU (LeRobot: dim 512, 4 encoder / 1 decoder layers,
+    chunk 100 at 50 Hz; here 2.5 Hz, so a chunk of 10 steps is 4 s). Input: T[t] (Eq. 5), the MTRNN's
+    per-step vector; output: the next ``chunk_size`` joint commands (normalised)."""
+
+    chunk_size: int = 10
+    hidden_dim: int = 128
+    nheads: int = 4
+    #: the CVAE encoder's transformer layers (torchrl's ACTModel has no separate observation encoder)
+    num_encoder_layers: int = 2
+    num_decoder_layers: int = 1
+    latent_dim: int = 32
+    dim_feedforward: int = 512
+    dropout: float = 0.1
+    #: beta of ACTLoss: L1 + kl_weight * KL (ACT: 10)
+    kl_weight: float = 10.0
+    #: test time: blend the overlapping chunks with ACT's exponential weights w_i = exp(-m i), i = 0 the
+    #: oldest prediction (true), or execute each chunk open loop and query every chunk_size steps (false)
+    temporal_ensemble: bool = True
+    #: m of the temporal ensembling weights (ACT: 0.01)
+    ensemble_m: float = 0.01
+    epochs: int = 300
+    batch_size: int = 64
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+
+
+@dataclass
+class BCRNNConfig:
+    """BC-RNN (Mandlekar et al. 2021, robomimic): an LSTM (torchrl's ``LSTMModule``) over T[t] and an MLP
+    head to the next joint command; trained on sequences of ``seq_len`` steps (state zero at their start),
+    its state reset every ``seq_len`` steps in rollouts, as robomimic does. Deterministic head, plain
+    ``loss`` (l2 or l1); robomimic's GMM head is not used (:mod:`egg_agent.policy.bc_rnn`)."""
+
+    hidden_size: int = 400
+    num_layers: int = 2
+    seq_len: int = 10
+    loss: str = "l2"
+    epochs: int = 300
+    #: sequences per minibatch (robomimic: 100)
+    batch_size: int = 16
+    lr: float = 1e-4
+    weight_decay: float = 0.0
+
+
+@dataclass
+class PolicyConfig:
+    """The ``policy`` group: which learning algorithm the policy stage trains (``mtrnn``: the paper's model,
+    settings in ``model``; ``act`` / ``bc_rnn``: their nodes below). The CAEs and features are shared."""
+
+    name: str = "mtrnn"
+    act: ACTConfig = field(default_factory=ACTConfig)
+    bc_rnn: BCRNNConfig = field(default_factory=BCRNNConfig)
+
+
+def _positive_int(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int) and v > 0
+
+
+def _number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float))
+
+
+def validate_policy(cfg: Any, prefix: str = "policy") -> Any:
+    """Range checks of a :class:`PolicyConfig` (or mapping); one-line ConfigError naming the key."""
+    name = _get(cfg, "name")
+    if name not in POLICY_NAMES:
+        _fail(f"{prefix}.name", f"one of {list(POLICY_NAMES)}", name)
+    a = _get(cfg, "act")
+    for k in ("chunk_size", "hidden_dim", "nheads", "num_encoder_layers", "num_decoder_layers", "latent_dim",
+              "dim_feedforward", "epochs", "batch_size"):
+        if not _positive_int(_get(a, k)) and not (k == "epochs" and _get(a, k) == 0):
+            _fail(f"{prefix}.act.{k}", "a positive integer", _get(a, k))
+    if _get(a, "hidden_dim") % _get(a, "nheads") or _get(a, "hidden_dim") % 2:
+        _fail(f"{prefix}.act.hidden_dim", f"an even multiple of policy.act.nheads ({_get(a, 'nheads')})", _get(a, "hidden_dim"))
+    if not _number(_get(a, "dropout")) or not 0.0 <= _get(a, "dropout") < 1.0:
+        _fail(f"{prefix}.act.dropout", "a number in [0, 1)", _get(a, "dropout"))
+    for k in ("kl_weight", "ensemble_m", "weight_decay"):
+        if not _number(_get(a, k)) or _get(a, k) < 0:
+            _fail(f"{prefix}.act.{k}", "a number >= 0", _get(a, k))
+    if _get(a, "ensemble_m") * (_get(a, "chunk_size") - 1) > 50:
+        _fail(f"{prefix}.act.ensemble_m", "m * (chunk_size - 1) <= 50 (the weights exp(-m i) underflow)", _get(a, "ensemble_m"))
+    if not isinstance(_get(a, "temporal_ensemble"), bool):
+        _fail(f"{prefix}.act.temporal_ensemble", "true or false", _get(a, "temporal_ensemble"))
+    b = _get(cfg, "bc_rnn")
+    for k in ("hidden_size", "num_layers", "seq_len", "batch_size"):
+        if not _positive_int(_get(b, k)):
+            _fail(f"{prefix}.bc_rnn.{k}", "a positive integer", _get(b, k))
+    if not (_positive_int(_get(b, "epochs")) or _get(b, "epochs") == 0):
+        _fail(f"{prefix}.bc_rnn.epochs", "an integer >= 0", _get(b, "epochs"))
+    if _get(b, "loss") not in BC_RNN_LOSSES:
+        _fail(f"{prefix}.bc_rnn.loss", f"one of {list(BC_RNN_LOSSES)}", _get(b, "loss"))
+    for node, where in ((a, "act"), (b, "bc_rnn")):
+        if not _number(_get(node, "lr")) or _get(node, "lr") <= 0:
+            _fail(f"{prefix}.{where}.lr", "a positive number", _get(node, "lr"))
+        if not _number(_get(node, "weight_decay")) or _get(node, "weight_decay") < 0:
+            _fail(f"{prefix}.{where}.weight_decay", "a number >= 0", _get(node, "weight_decay"))
+    return cfg
+
+
+def policy_config_from_dict(data: Any) -> PolicyConfig:
+    """A validated :class:`PolicyConfig` from a checkpoint's ``config["policy"]`` (None or missing: the
+    MTRNN, as every checkpoint from before the ``policy`` group)."""
+    if data is None:
+        return PolicyConfig()
+    if isinstance(data, PolicyConfig):
+        return validate_policy(data)
+    try:
+        from omegaconf import DictConfig, OmegaConf
+
+        if isinstance(data, DictConfig):
+            data = OmegaConf.to_container(data, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
+    if not isinstance(data, Mapping):
+        _fail("policy", "a mapping", type(data).__name__)
+    return validate_policy(_from_mapping(PolicyConfig, data, "policy"))
+
+
 def _fail(key: str, expected: str, got: Any) -> None:
     raise ConfigError(f"{key}: expected {expected}, got {got!r}")
 
@@ -181,7 +308,8 @@ def _from_mapping(cls, data: Mapping, prefix: str):
     return cls(**kwargs)
 
 
-_SUB = {(ModelConfig, "cae"): CAEConfig, (ModelConfig, "mtrnn"): MTRNNConfig, (ModelConfig, "feedback"): FeedbackConfig}
+_SUB = {(ModelConfig, "cae"): CAEConfig, (ModelConfig, "mtrnn"): MTRNNConfig, (ModelConfig, "feedback"): FeedbackConfig,
+        (PolicyConfig, "act"): ACTConfig, (PolicyConfig, "bc_rnn"): BCRNNConfig}
 
 
 def model_config_from_dict(data: Any) -> ModelConfig:

@@ -23,7 +23,14 @@ from torch import nn
 
 from egg_agent.data.normalize import SENSOR_KEYS, Normalizer
 from egg_agent.policy.cae import CAE, DeployedEncoders, make_encoder_module
-from egg_agent.policy.config import IMAGE_VIEWS, ModelConfig, model_config_from_dict, validate
+from egg_agent.policy.config import (
+    IMAGE_VIEWS,
+    ModelConfig,
+    PolicyConfig,
+    model_config_from_dict,
+    policy_config_from_dict,
+    validate,
+)
 from egg_agent.policy.io import IO_KEY, IO_SOURCE_KEYS, Layout, assemble_io, feedback_vector, io_layout
 from egg_agent.policy.mtrnn import MTRNN, OUT_KEYS, MTRNNCell
 
@@ -31,11 +38,13 @@ ACTION_KEY = "action"
 
 
 class EggModel(nn.Module):
-    """All trainable parts: ``cae_whole`` / ``cae_trimmed`` (when those modalities are enabled) and
-    ``mtrnn`` (the :class:`~egg_agent.policy.mtrnn.MTRNN` tensordict module). Its ``state_dict()`` is
-    the checkpoint's ``"model"`` entry."""
+    """All trainable parts: ``cae_whole`` / ``cae_trimmed`` (when those modalities are enabled) and the
+    policy network: ``mtrnn`` (the :class:`~egg_agent.policy.mtrnn.MTRNN` tensordict module; the default,
+    ``policy`` None or ``policy.name == "mtrnn"``) or, for another ``policy.name``, that algorithm's
+    network under its name (``act``, ``bc_rnn``: :mod:`egg_agent.policy.registry`). Its ``state_dict()``
+    is the checkpoint's ``"model"`` entry."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, policy: PolicyConfig | None = None):
         super().__init__()
         validate(cfg)
         self.cfg = cfg
@@ -44,11 +53,22 @@ class EggModel(nn.Module):
             {IMAGE_VIEWS[m]: CAE(cfg.cae, cfg.cae.mid_whole if m == "image_whole" else cfg.cae.mid_trimmed)
              for m, _, _ in self.layout if m in IMAGE_VIEWS}
         )
-        self.mtrnn = MTRNN(MTRNNCell.from_config(self.layout, cfg))
+        self.policy_name = "mtrnn" if policy is None else str(policy.name)
+        if self.policy_name == "mtrnn":
+            self.mtrnn = MTRNN(MTRNNCell.from_config(self.layout, cfg))
+        else:
+            from egg_agent.policy.registry import build_policy_net
+
+            setattr(self, self.policy_name, build_policy_net(policy, self.layout))
+
+    @property
+    def net(self) -> nn.Module:
+        """The policy network (``mtrnn``, ``act`` or ``bc_rnn``)."""
+        return getattr(self, self.policy_name)
 
 
-def build_model(cfg: ModelConfig) -> EggModel:
-    return EggModel(cfg)
+def build_model(cfg: ModelConfig, policy: PolicyConfig | None = None) -> EggModel:
+    return EggModel(cfg, policy)
 
 
 def _normalize_terms(normalizer: Normalizer, modality: str):
@@ -168,6 +188,12 @@ def make_policy(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None
     """
     model = build_model(cfg) if model is None else model
     io = make_io_module(cfg, normalizer, model, image_input, inference, inference_weights)
+    if model.policy_name != "mtrnn":  # another algorithm: its actor writes the normalised motor command
+        from egg_agent.policy.act import MOTOR_KEY
+
+        act = TensorDictModule(MotorAction(normalizer, [("motor", 0, model.net.action_dim)]), in_keys=[MOTOR_KEY],
+                               out_keys=[ACTION_KEY])
+        return TensorDictSequential(io, model.net.actor(), act)
     act = TensorDictModule(MotorAction(normalizer, model.layout), in_keys=[OUT_KEYS["y_io"]], out_keys=[ACTION_KEY])
     return TensorDictSequential(io, model.mtrnn, act)
 
@@ -182,6 +208,18 @@ def checkpoint_model_config(ckpt: Mapping):
     if isinstance(conf.get("cae"), Mapping) and "latent_norm" not in conf["cae"]:
         conf["cae"] = {**conf["cae"], "latent_norm": "none"}
     return model_config_from_dict(conf)
+
+
+def checkpoint_policy_config(ckpt: Mapping) -> PolicyConfig | None:
+    """The ``policy`` node a checkpoint was trained with (None: the MTRNN; checkpoints from before the
+    ``policy`` group have none)."""
+    conf = ckpt["config"]
+    if isinstance(conf, str):
+        conf = json.loads(conf)
+    node = conf.get("policy") if isinstance(conf, Mapping) else None
+    if node is None or node.get("name", "mtrnn") == "mtrnn":
+        return None
+    return policy_config_from_dict(node)
 
 
 def with_feedback(model_cfg, overrides: Mapping[str, float] | None):
@@ -220,9 +258,16 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
     if not isinstance(ckpt, Mapping):
         ckpt = torch.load(ckpt, map_location=map_location, weights_only=True, mmap=True)
     model_cfg = checkpoint_model_config(ckpt)
+    policy_cfg = checkpoint_policy_config(ckpt)
+    if feedback and policy_cfg is not None:
+        raise ValueError(f"feedback: the checkpoint's policy is {policy_cfg.name}; Eq. 10's feedback rates are the MTRNN's")
     normalizer = Normalizer.from_state_dict(ckpt["normalizer"])
     with torch.device("meta"):
-        model = build_model(model_cfg)
+        model = build_model(model_cfg, policy_cfg)
+    if policy_cfg is not None:  # small; built on the CPU so its non-persistent buffers (ACT's positions) are real
+        from egg_agent.policy.registry import build_policy_net
+
+        setattr(model, policy_cfg.name, build_policy_net(policy_cfg, model.layout))
     sd = ckpt["model"]
     if set(sd) == set(model.state_dict()):
         model.load_state_dict(sd, assign=True)

@@ -44,7 +44,7 @@ from egg_agent.config import feedback_overrides, to_container
 from egg_agent.errors import ConfigError
 from egg_agent.logs import note
 from egg_agent.rollout.episodes import make_schedule
-from egg_agent.rollout.runner import EpisodeAccumulator, make_actor_policy, run_schedule, state_sizes
+from egg_agent.rollout.runner import EpisodeAccumulator, make_actor_policy, run_schedule
 from egg_agent.rollout.safety import SAFETY_EVENTS
 from egg_agent.training import checkpoint as ckpt_io
 
@@ -170,8 +170,9 @@ def load_for_eval(checkpoint: str, feedback: dict | None = None):
     except (KeyError, RuntimeError, ValueError) as err:
         raise ConfigError(f"{ck['path']}: cannot build the policy from this checkpoint "
                           f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
-    sizes = state_sizes(model.mtrnn.cell)
-    return ck, model_cfg, sizes
+    from egg_agent.policy.registry import state_sizes_of
+
+    return ck, model_cfg, state_sizes_of(model)
 
 
 def env_config_for(cfg: DictConfig, model_cfg=None) -> dict:
@@ -316,18 +317,23 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     e = cfg.eval
     t0 = time.time()
     torch.set_num_threads(int(e.threads))
-    model_cfg, sizes, ck_path, attention = None, None, None, None
+    model_cfg, sizes, ck_path, attention, policy_name = None, None, None, None, None
     experiment, train_seed = cfg.name, None
     fb_over = feedback_overrides(e) if e.policy == "model" else {}
     if e.policy == "model":
+        from egg_agent.policy.registry import policy_label, policy_name_of
+
+        policy_name = "mtrnn"
         ck, model_cfg, sizes = load_for_eval(str(ckpt_io.find_policy(e.checkpoint, str(e.checkpoint_choice))), fb_over)
         ck_path = ck["path"]
         attention = bool(model_cfg.attention)
         try:
             tconf = ckpt_io.config_of(ck)
             experiment, train_seed = tconf.get("name", experiment), tconf.get("seed")
-        except (KeyError, TypeError, ValueError):
+            policy_name = policy_name_of(tconf)
+        except (KeyError, TypeError, ValueError, AttributeError):
             pass
+        experiment = policy_label(experiment, policy_name)  # e.g. paper_cpu@policy(act): a row of its own
         if fb_over:  # another policy than the trained one: its own row in a report
             experiment = f"{experiment}@eval.feedback(" + ",".join(f"{k}={v:g}" for k, v in sorted(fb_over.items())) + ")"
         if e.takeover_step is not None:  # the expert finishes the episode: its own row too
@@ -350,6 +356,8 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     title = f"Success rate ({cfg.name}, policy={e.policy})"
     summary = {"name": cfg.name, "seed": int(cfg.seed), "policy": str(e.policy), "checkpoint": ck_path,
                "experiment": experiment if e.policy == "model" else f"{e.policy}-policy", "train_seed": train_seed,
+               # the checkpoint's learning algorithm (the policy group: mtrnn | act | bc_rnn; null for a baseline)
+               "policy_name": policy_name,
                "attention": attention,
                # the constant A of a gate-off model (1.0: the paper's ablation; model.fixed_attention)
                "fixed_attention": float(model_cfg.fixed_attention) if model_cfg is not None and not attention else None,

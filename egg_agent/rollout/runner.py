@@ -2,7 +2,7 @@
 evaluation and checkpoint selection share.
 
 :func:`make_rollout_env` builds a worker's env (``TransformedEnv(ScheduledEggEnv, [InitTracker,
-(SafetyGuard), (MTRNN state primer)])``); :func:`run_schedule` splits the schedule over ``workers``
+(SafetyGuard), (the policy's state primer)])``); :func:`run_schedule` splits the schedule over ``workers``
 (``Collector`` for one, ``MultiSyncCollector`` across spawned processes otherwise) and feeds every batch
 to an :class:`EpisodeAccumulator`, which groups the steps by episode id and hands each complete episode
 (its steps and decoded outcome) to a callback as soon as its last step arrives.
@@ -32,7 +32,8 @@ def make_rollout_env(schedule, env_cfg: dict | None = None, *, expert_cfg: dict 
                      threads: int = 1):
     """One worker's env. ``safety``: ``eval.safety`` fields (missing ones take
     :class:`egg_agent.config.SafetyConfig`'s defaults; None: no guard, the actor's commands go to the arm
-    as they are); ``state_sizes``: the MTRNN's recurrent state sizes (a primer carries them)."""
+    as they are); ``state_sizes``: the policy's recurrent state sizes, ``{name: size | shape}`` with the
+    names of :func:`egg_agent.policy.registry.state_keys` (a primer carries them)."""
     from torchrl.data import Unbounded
     from torchrl.envs import InitTracker, TransformedEnv
     from torchrl.envs.transforms import Compose, TensorDictPrimer
@@ -53,9 +54,11 @@ def make_rollout_env(schedule, env_cfg: dict | None = None, *, expert_cfg: dict 
                               margin=float(s["joint_margin_rad"]), out_of_range=str(s["out_of_range"]),
                               max_step_rad=float(s["max_step_rad"])))
     if state_sizes:
-        from egg_agent.policy.mtrnn import STATE_KEYS
+        from egg_agent.policy.registry import state_keys
 
-        ts.append(TensorDictPrimer({STATE_KEYS[k]: Unbounded(shape=(int(n),)) for k, n in state_sizes.items()},
+        keys = state_keys()
+        shape = lambda n: (int(n),) if isinstance(n, int) else tuple(int(x) for x in n)  # noqa: E731
+        ts.append(TensorDictPrimer({keys[k]: Unbounded(shape=shape(n)) for k, n in state_sizes.items()},
                                    expand_specs=True))
     return TransformedEnv(base, Compose(*ts))
 

@@ -3,7 +3,7 @@
 Layout of a checkpoint dict::
 
     {"format": 1, "stage": "mtrnn", "epoch": 120, "done_stages": ["cae", "features"],
-     "model": policy state_dict, "optim": {stage: optimiser state_dict},
+     "model": EggModel state_dict (caes.* and mtrnn.* | act.* | bc_rnn.*), "optim": {stage: optimiser state_dict},
      "rng": {"torch": uint8 tensor, "numpy": {...}, "python": [...], "generator": uint8 tensor},
      "normalizer": Normalizer.state_dict(), "config": resolved config as a JSON string,
      "history": {stage: {metric: [floats]}}}
@@ -96,12 +96,16 @@ def load(path: str | Path) -> dict:
 
 
 def mtrnn_trained(ck: dict) -> bool:
-    """Whether a checkpoint's MTRNN has been trained at all: its ``mtrnn`` stage finished, or is under way
-    (a ``last.pt`` written during it). A ``train.stages=[cae,features]`` run's checkpoint holds CAEs and
-    an MTRNN at its random initialisation. Checkpoints without ``done_stages`` are taken as trained."""
+    """Whether a checkpoint's policy network (the MTRNN, or the ``policy`` group's ACT / BC-RNN) has been
+    trained at all: its policy stage finished, or is under way (a ``last.pt`` written during it). A
+    ``train.stages=[cae,features]`` run's checkpoint holds CAEs and a policy at its random initialisation.
+    Checkpoints without ``done_stages`` are taken as trained."""
+    from egg_agent.policy.config import POLICY_NAMES
+
     if "done_stages" not in ck:
         return True
-    return "mtrnn" in ck["done_stages"] or (ck.get("stage") == "mtrnn" and int(ck.get("epoch", 0)) > 0)
+    return (any(p in ck["done_stages"] for p in POLICY_NAMES)
+            or (ck.get("stage") in POLICY_NAMES and int(ck.get("epoch", 0)) > 0))
 
 
 def config_of(ck: dict) -> dict:

@@ -6,7 +6,9 @@ Reads top to bottom like one of TorchRL's sota-implementations:
 2. fit the paper's min-max normalisation on it (or take it from the checkpoint being resumed);
 3. ``cae``: train one CAE per image view on MSE reconstruction (Eq. 1) with Adam; PNG grid;
 4. ``features``: encode every frame once with the trained encoders (stored in the run's data cache);
-5. ``mtrnn``: BPTT over whole episodes (padding masked) or slices, Eq. 11, Adam;
+5. ``mtrnn``: the policy stage. The MTRNN (``policy=mtrnn``, the default): BPTT over whole episodes
+   (padding masked) or slices, Eq. 11, Adam; another ``policy`` (``act``, ``bc_rnn``): that algorithm's
+   own samples and loss on the same IO vectors and targets (:meth:`Trainer.stage_policy`);
 6. the next-step prediction error (feedback rates as configured) of the model and of the "hold" and
    "linear" predictors on the training data (``summary.json`` -> ``next_step_mse``), and with
    ``data.eval_dirs`` on the held-out logs too (also ``eval_mse``).
@@ -36,7 +38,7 @@ from egg_agent.data.normalize import Normalizer
 from egg_agent.errors import ConfigError, DataError
 from egg_agent.logs import make_logger, note, progress
 from egg_agent.policy.cae import to_unit_float
-from egg_agent.policy.config import IMAGE_VIEWS, model_config_from_dict
+from egg_agent.policy.config import IMAGE_VIEWS, model_config_from_dict, policy_config_from_dict
 from egg_agent.policy.io import IO_KEY, io_layout, masked_modality_mse
 from egg_agent.policy.loss import mtrnn_loss, mtrnn_predict
 from egg_agent.policy.model import EggModel, build_model, checkpoint_model_config, make_io_module
@@ -138,6 +140,8 @@ class Trainer:
         self.history: dict = json.loads(resume["history"]) if resume else {}
         self.epochs: dict = json.loads(resume["epochs"]) if resume else {}
         self.resume = resume
+        #: the policy stage's name in checkpoints, histories and summaries: the algorithm's ("mtrnn", "act", ...)
+        self.policy_stage = model.policy_name
         full = to_container(cfg)
         full["model"] = asdict(model_cfg)  # the model as built (modalities the data provides)
         self.config_json = json.dumps(full)
@@ -262,6 +266,8 @@ class Trainer:
         t = self.cfg.train
         if self.image_views() and "features" not in self.done:
             raise ConfigError("train.stages: the mtrnn stage needs image features: add 'features' (and 'cae')")
+        if self.policy_stage != "mtrnn":
+            return self.stage_policy()
         T, target, mask = self.io_sequences(self.ds)
         opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
         start, optim_state = self._resume_point("mtrnn")
@@ -312,19 +318,59 @@ class Trainer:
                 self.model.mtrnn.train()
         bar.close()
 
+    # -- the policy stage of another algorithm (policy=act | bc_rnn) --------------------------------
+    def stage_policy(self) -> None:
+        """The policy stage of ``policy.name`` (:mod:`egg_agent.policy.registry`): its samples from the same
+        IO vectors T[t] and targets as the MTRNN's (``io_sequences``), its loss, AdamW with ``policy.<name>``'s
+        ``lr`` / ``weight_decay``, ``policy.<name>.epochs`` epochs; ``train.input_noise``, ``grad_clip``,
+        checkpoints, logging and ``train.select`` as for the MTRNN."""
+        name = self.policy_stage
+        pc = self.cfg.policy[name]
+        T, target, mask = self.io_sequences(self.ds)
+        net = self.model.net
+        data = net.training_data(T, target, mask)
+        opt = torch.optim.AdamW(net.parameters(), lr=float(pc.lr), weight_decay=float(pc.weight_decay))
+        start, optim_state = self._resume_point(name)
+        if optim_state:
+            opt.load_state_dict(optim_state[name])
+        self.fit_policy(name, data, opt, start, int(pc.epochs), int(pc.batch_size))
+        self.done.append(name)
+
+    def fit_policy(self, stage: str, data: dict, opt, start: int, epochs: int, batch_size: int) -> None:
+        """Epochs ``start..epochs`` of the policy network's own loss on ``data`` (its ``training_data``)."""
+        t = self.cfg.train
+        net = self.model.net
+        loss_fn = net.make_loss()
+        bar = progress(epochs - start, stage, t.progress)
+        for epoch in range(start, epochs):
+            net.train()
+            metrics = policy_epoch(net, loss_fn, data, opt, batch_size, self.gen, float(t.input_noise), float(t.grad_clip))
+            if not np.isfinite(metrics["total"]):
+                raise DataError(f"{stage}: the loss became non-finite at epoch {epoch + 1} (lower policy.{stage}.lr?)")
+            self.epochs[stage] = epoch + 1
+            if (epoch + 1) % t.log_every == 0 or epoch + 1 == epochs:
+                self.log(stage, epoch + 1, metrics)
+            bar.update(1)
+            bar.set_postfix(loss=f"{metrics['total']:.5f}")
+            if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < epochs:
+                self.save(stage, epoch + 1, {stage: opt.state_dict()})
+            if t.select.every and ((epoch + 1) % t.select.every == 0 or epoch + 1 == epochs):
+                self.select_checkpoint(stage, epoch + 1, opt)
+        bar.close()
+
     # -- rollout-based checkpoint selection ---------------------------------------------------------
     def select_checkpoint(self, stage: str, epoch: int, opt) -> None:
         """``train.select``: the current policy closed loop on the validation seeds; the best so far is
         ``checkpoints/best.pt``. The curve (success and egg-state means per check) goes to the history."""
         import shutil
 
+        from egg_agent.policy.registry import state_sizes_of
         from egg_agent.rollout.episodes import VALIDATION_BASE, make_schedule
         from egg_agent.rollout.evaluate import EGG_STATE_FIELDS, egg_state_means, env_config_for, run_episodes
-        from egg_agent.rollout.runner import state_sizes
 
         sel = self.cfg.train.select
-        path = self.save(stage, epoch, {"mtrnn": opt.state_dict()})
-        sizes = state_sizes(self.model.mtrnn.cell)
+        path = self.save(stage, epoch, {"mtrnn" if stage == "dagger" else stage: opt.state_dict()})
+        sizes = state_sizes_of(self.model)
         schedule = make_schedule(list(self.cfg.collect.ingredients), [float(h) for h in self.cfg.collect.heats],
                                  int(sel.trials), seed=int(self.cfg.seed), base=VALIDATION_BASE, mode="policy")
         acc = run_episodes(schedule, env_config_for(self.cfg, self.model_cfg),
@@ -335,7 +381,7 @@ class Trainer:
         egg = egg_state_means(outs)
         bad = sum(o["raw"] + o["burnt"] + o["pushed_out"] for o in outs) / len(outs)
         curve = self.history.setdefault("selection", {})
-        for k, v in (("epoch", float(self.epochs.get("mtrnn", 0) + self.epochs.get("dagger", 0))),
+        for k, v in (("epoch", float(self.epochs.get(self.policy_stage, 0) + self.epochs.get("dagger", 0))),
                      ("success_rate", rate), ("bad_particles", bad),
                      *((f"egg_{k}", float(egg[k])) for k in EGG_STATE_FIELDS)):
             curve.setdefault(k, []).append(v)
@@ -444,17 +490,26 @@ class Trainer:
         Returns ``{"model" | "hold" | "linear": {"total", "motor", "torque", "tactile", "image"}}`` (None for a
         modality the model does not use)."""
         T, target, mask = self.io_sequences(ds)
-        self.model.mtrnn.eval()
+        layout = io_layout(self.model_cfg)
+        if self.policy_stage == "mtrnn":
+            self.model.mtrnn.eval()
+            model_pred = mtrnn_predict(self.model.mtrnn, T, impl="fast" if self.cfg.train.fused else "plain")
+        else:  # another policy predicts the motor command only: its other modalities are those of "hold"
+            (_, a, b), = [m for m in layout if m[0] == "motor"]
+            model_pred = T.clone()
+            model_pred[..., a:b] = self.model.net.predict_motor(T, mask)
         preds = {
-            "model": mtrnn_predict(self.model.mtrnn, T, impl="fast" if self.cfg.train.fused else "plain"),
+            "model": model_pred,
             "hold": T,
             "linear": torch.cat([T[:, :1], 2 * T[:, 1:] - T[:, :-1]], 1),
         }
         valid = mask[:, 1:] & mask[:, :-1]
         out = {}
         for name, y in preds.items():
-            per = masked_modality_mse(y[:, :-1], target[:, 1:], valid, io_layout(self.model_cfg))
+            per = masked_modality_mse(y[:, :-1], target[:, 1:], valid, layout)
             out[name] = {k: (float(per[k]) if k in per else None) for k in ("total", "motor", "torque", "tactile", "image")}
+        if self.policy_stage != "mtrnn":
+            out["model"] = {k: (v if k == "motor" else None) for k, v in out["model"].items()}
         return out
 
     def held_out(self, run_dir: Path) -> EggDataset:
@@ -479,6 +534,28 @@ class Trainer:
                 x = ds.load_episode(i, with_features=False).get(("observation", "image", v))
                 feats.append(torch.cat([cae.encode(to_unit_float(x[j:j + chunk])) for j in range(0, x.shape[0], chunk)]))
             ds.add_features(v, feats)
+
+
+def policy_epoch(net, loss_fn, data: dict, opt, batch_size: int, generator: torch.Generator,
+                 input_noise: float = 0.0, grad_clip: float = 0.0) -> dict:
+    """One epoch of a policy network other than the MTRNN (its ``epoch_batches`` and ``make_loss``): Gaussian
+    noise of std ``input_noise`` on the inputs (``batch["obs"]``, the targets clean), the optimiser step,
+    ``grad_clip``. Returns the sample-weighted means of the loss's metrics."""
+    sums, n = {}, 0
+    for batch in net.epoch_batches(data, batch_size, generator):
+        if input_noise > 0:
+            batch = {**batch, "obs": batch["obs"] + input_noise * torch.randn(batch["obs"].shape, generator=generator)}
+        loss, metrics = loss_fn(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
+        opt.step()
+        w = int(batch["obs"].shape[0])
+        for k, v in metrics.items():
+            sums[k] = sums.get(k, 0.0) + float(v) * w
+        n += w
+    return {k: v / max(n, 1) for k, v in sums.items()}
 
 
 def cat_padded(parts) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -553,7 +630,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     ds = open_data(cfg, "train", run_dir)
     model_cfg = make_model_config(cfg, ds)
     norm = Normalizer.from_state_dict(resume["normalizer"]) if resume else ds.fit_normalizer(cfg.data.norm)
-    model = build_model(model_cfg)
+    policy_cfg = policy_config_from_dict(cfg.get("policy"))
+    model = build_model(model_cfg, None if policy_cfg.name == "mtrnn" else policy_cfg)
     if resume:
         try:
             model.load_state_dict(resume["model"])
@@ -571,7 +649,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     stages = [s for s in ("cae", "features", "mtrnn", "dagger") if s in t.stages]
     default_threads = torch.get_num_threads()
     for stage in stages:
-        if stage in trainer.done and not (stage == "features" and trainer.image_views()):
+        done_as = trainer.policy_stage if stage == "mtrnn" else stage  # the policy stage is done as its algorithm
+        if done_as in trainer.done and not (stage == "features" and trainer.image_views()):
             continue
         torch.set_num_threads(int(t.threads) if stage in ("mtrnn", "dagger") else int(t.cae_threads) or default_threads)
         getattr(trainer, f"stage_{stage}")()
@@ -582,7 +661,9 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         "name": cfg.name,
         "seed": int(cfg.seed),
         "stages": stages,
-        "epochs": {s: int(trainer.epochs.get(s, 0)) for s in ("cae", "mtrnn", "dagger") if s in stages},
+        "policy": trainer.policy_stage,
+        "epochs": {(trainer.policy_stage if s == "mtrnn" else s): int(trainer.epochs.get(trainer.policy_stage if s == "mtrnn" else s, 0))
+                   for s in ("cae", "mtrnn", "dagger") if s in stages},
         "final_loss": {s: {k: v[-1] for k, v in h.items()} for s, h in trainer.history.items()
                        if s not in ("dagger_rounds", "selection", "selection_best")},
         "checkpoint": str(final),
@@ -603,7 +684,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     if "dagger_rounds" in trainer.history:  # per round: its beta and how the mixed policy did in its rollouts
         summary["dagger"] = trainer.history["dagger_rounds"]
     next_step = {}
-    if "mtrnn" in trainer.done:
+    if trainer.policy_stage in trainer.done:
         next_step["train"] = trainer.next_step_mse(ds)
     if cfg.data.eval_dirs:
         held = trainer.held_out(run_dir)
