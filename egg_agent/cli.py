@@ -79,6 +79,18 @@ def _first_line(err: BaseException) -> str:
     return text
 
 
+def _missing_option(err: BaseException) -> str | None:
+    """``policy=foo`` (an option no group file provides): "policy: expected one of [...], got 'foo'"."""
+    import re
+
+    m = re.search(r"Could not find '([\w/]+)/([^'/]+)'", str(err))
+    group = conf_dir() / m.group(1) if m else None
+    if group is None or not group.is_dir():
+        return None
+    options = sorted(p.stem for p in group.glob("*.yaml"))
+    return f"{m.group(1).replace('/', '.')}: expected one of {options}, got {m.group(2)!r}"
+
+
 def prevalidate(command: str, overrides: list[str]) -> None:
     """Compose the config for every point of the sweep and validate it (exit 2 on the first error)."""
     from hydra import compose, initialize_config_dir
@@ -110,7 +122,7 @@ def prevalidate(command: str, overrides: list[str]) -> None:
             except EggError as err:
                 fail(str(err))
             except Exception as err:  # noqa: BLE001 - composition errors: wrong type, unknown key, ...
-                fail(_first_line(err))
+                fail(_missing_option(err) or _first_line(err))
     GlobalHydra.instance().clear()
 
 

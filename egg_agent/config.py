@@ -240,6 +240,19 @@ class ReportConfig:
 
 
 @dataclass
+class BenchPoliciesConfig:
+    """``bench.by_policy``: the ``policy`` group's algorithms measured alike on the same synthetic data
+    (:mod:`egg_agent.analysis.bench_policies`), each in its own child process."""
+
+    enabled: bool = True
+    policies: list[str] = field(default_factory=lambda: ["mtrnn", "act", "bc_rnn"])
+    episodes: int = 32
+    steps: int = 300
+    epochs: int = 2
+    policy_steps: int = 200
+
+
+@dataclass
 class BenchConfig:
     policy_steps: int = 200
     rss_steps: int = 1000
@@ -250,6 +263,7 @@ class BenchConfig:
     sim: bool = True
     #: steps of the sim episode (None: the env's default episode length)
     sim_steps: Optional[int] = None
+    by_policy: BenchPoliciesConfig = field(default_factory=BenchPoliciesConfig)
 
 
 @dataclass
@@ -327,8 +341,8 @@ def _validate_expert(overrides) -> None:
 
 def validate(cfg: DictConfig) -> None:
     """Range checks the schema's types cannot express; raises ConfigError naming the key."""
+    from egg_agent.policy.config import POLICY_NAMES, validate_policy
     from egg_agent.policy.config import validate as validate_model
-    from egg_agent.policy.config import validate_policy
 
     t = cfg.train
     for s in t.stages:
@@ -378,6 +392,11 @@ def validate(cfg: DictConfig) -> None:
         _check(0.0 <= v <= 1.0, f"eval.feedback.{k}", "a number in [0, 1] or null (the checkpoint's rate)", v)
     validate_model(cfg.model)
     validate_policy(cfg.policy)
+    bp = cfg.bench.by_policy
+    for p in bp.policies:
+        _check(p in POLICY_NAMES, "bench.by_policy.policies", f"names from {list(POLICY_NAMES)}", p)
+    for key in ("episodes", "steps", "epochs", "policy_steps"):
+        _check(bp[key] >= (2 if key == "steps" else 1), f"bench.by_policy.{key}", "a positive integer (steps >= 2)", bp[key])
     if cfg.policy.name != "mtrnn":
         _check(not ("dagger" in t.stages and dg.rounds > 0), "train.dagger",
                f"policy=mtrnn (DAgger is MTRNN-only for now; policy is {cfg.policy.name})", cfg.policy.name)

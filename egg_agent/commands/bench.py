@@ -14,6 +14,7 @@ from omegaconf import DictConfig
 
 from egg_agent.analysis import bench as bench_model
 from egg_agent.atomic import write_json, write_text
+from egg_agent.config import to_container
 from egg_agent.logs import note
 from egg_agent.policy.config import model_config_from_dict
 
@@ -72,9 +73,17 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         sim = sim_episode_benchmark(n_steps=c.sim_steps or None)
         out["sim"] = sim
         out["sim_episode_s"] = sim["sim_episode_s"]
+    if c.by_policy.enabled:  # the policy group's algorithms side by side (egg_agent/analysis/bench_policies.py)
+        from egg_agent.analysis.bench_policies import bench_by_policy, by_policy_markdown
+
+        note("bench: policies (mtrnn, act, bc_rnn): training memory and epoch, step latency ...")
+        bp = c.by_policy
+        out["by_policy"] = bench_by_policy(to_container(cfg.model), to_container(cfg.policy), list(bp.policies),
+                                           int(bp.episodes), int(bp.steps), int(bp.epochs), int(bp.policy_steps),
+                                           batch_episodes=int(cfg.data.batch_episodes))
     out["machine"] = bench_model.machine_info()
     write_json(run_dir / "bench.json", out)
-    md = markdown(out)
+    md = markdown(out) + ("\n" + by_policy_markdown(out["by_policy"]) if out.get("by_policy") else "")
     write_text(run_dir / "bench.md", md)
     print(md)
     return {"bench": str(run_dir / "bench.json"), "table_md": str(run_dir / "bench.md"),

@@ -55,7 +55,8 @@ class BCRNNActor(TensorDictModuleBase):
             step = step * (~init.reshape(*b, 1).to(torch.bool)).to(obs.dtype)
         reset = torch.remainder(step, int(self.net.cfg.seq_len)) == 0  # [*b, 1]: episode start or every seq_len
         keep = (~reset).to(obs.dtype).unsqueeze(-1)
-        sub = TensorDict({IO_KEY: obs, STATE_KEYS["lstm_h"]: h * keep, STATE_KEYS["lstm_c"]: c * keep}, batch_size=b)
+        sub = TensorDict({IO_KEY: obs, STATE_KEYS["lstm_h"]: h * keep, STATE_KEYS["lstm_c"]: c * keep,
+                          "is_init": reset}, batch_size=b)  # LSTMModule zeroes its state at is_init too
         sub = self.net.lstm(sub)
         td.set(MOTOR_KEY, self.net.head(sub.get(FEATURE_KEY)))
         td.set(("next", *STATE_KEYS["lstm_h"]), sub.get(("next", *STATE_KEYS["lstm_h"])))

@@ -1,0 +1,7 @@
+# @package _global_
+# ACT (Zhao et al. 2023; not in the paper) in place of the MTRNN at paper_cpu's data and budget: the same
+# demos, CAEs (train.cae_from=<paper_cpu run>), input noise and evaluation; only the policy differs.
+defaults:
+  - /budget: cpu
+  - override /policy: act
+name: act_cpu
