@@ -12,7 +12,8 @@ pytestmark = pytest.mark.slow
 def test_bench_writes_json_and_markdown(cli):
     r = cli("bench", "bench.policy_steps=5", "bench.rss_steps=5", "bench.mtrnn_episodes=2", "bench.mtrnn_steps=12",
             "bench.mtrnn_epochs=1", "bench.sim=true", "bench.sim_steps=4", "model.cae.image_size=32",
-            "model.cae.fc_hidden=64")
+            "model.cae.fc_hidden=64", "bench.by_policy.episodes=2", "bench.by_policy.steps=12", "bench.by_policy.epochs=1",
+            "bench.by_policy.policy_steps=3", "policy.act.hidden_dim=32", "policy.bc_rnn.hidden_size=32")
     assert r.returncode == 0, r.stderr[-3000:]
     b = json.loads((r.run_dir / "bench.json").read_text())
     assert b["policy_step_ms"]["median"] > 0 and b["policy_step_ms"]["p90"] >= b["policy_step_ms"]["median"]
@@ -21,5 +22,7 @@ def test_bench_writes_json_and_markdown(cli):
     assert b["policy_peak_rss_mb"]["peak_rss_mb"] > 50
     assert b["sim_episode_s"] > 0 and b["sim"]["steps"] == 4
     assert {"cpu", "cores", "torch_threads"} <= set(b["machine"])
+    assert set(b["by_policy"]) == {"mtrnn", "act", "bc_rnn"}
+    assert all(r["train_peak_rss_mb"] > 50 and r["policy_step_ms"]["median"] > 0 for r in b["by_policy"].values())
     md = (r.run_dir / "bench.md").read_text()
-    assert "| benchmark | measured | target |" in md and "MTRNN epoch" in md
+    assert "| benchmark | measured | target |" in md and "MTRNN epoch" in md and "| bc_rnn |" in md

@@ -108,7 +108,7 @@ def evaluations_for(cfg: DictConfig, runs: list[dict], out_dir: Path) -> list[di
                 hit = hit or by_ckpt.get(_ckpt_key(alt))
         if hit is not None:
             used.add(str(hit["dir"]))
-            items.append({"experiment": t["label"], "seed": t["seed"], "eval_dir": hit["dir"], "summary": hit["summary"],
+            items.append({"experiment": t.get("label", t["name"]), "seed": t["seed"], "eval_dir": hit["dir"], "summary": hit["summary"],
                           "train_dir": t["dir"]})
             continue
         edir = t["dir"] / f"evaluation-{key}"
@@ -118,7 +118,7 @@ def evaluations_for(cfg: DictConfig, runs: list[dict], out_dir: Path) -> list[di
                 note(f"note: {t['dir']}: no evaluation (report.evaluate=false), skipped")
                 continue
             summ = evaluate_checkpoint(cfg, ck, edir, video=not items and bool(cfg.eval.video))
-        items.append({"experiment": t["label"], "seed": t["seed"], "eval_dir": edir, "summary": summ, "train_dir": t["dir"]})
+        items.append({"experiment": t.get("label", t["name"]), "seed": t["seed"], "eval_dir": edir, "summary": summ, "train_dir": t["dir"]})
     for r in evals:
         if str(r["dir"]) in used:
             continue

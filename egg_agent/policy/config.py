@@ -126,7 +126,8 @@ class ACTConfig:
     temporal_ensemble: bool = True
     #: m of the temporal ensembling weights (ACT: 0.01)
     ensemble_m: float = 0.01
-    epochs: int = 300
+    #: an epoch is every step once (at paper_cpu's data ~200 minibatches, ~25 s on one EPYC core)
+    epochs: int = 50
     batch_size: int = 64
     lr: float = 1e-4
     weight_decay: float = 1e-4

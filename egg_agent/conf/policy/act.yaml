@@ -12,7 +12,7 @@ act:
   kl_weight: 10.0
   temporal_ensemble: true
   ensemble_m: 0.01        # ACT's exp(-m i), i = 0 the oldest chunk
-  epochs: 300
+  epochs: 50              # ~6k Adam steps on paper_cpu's demos (ACT: ~14k at batch 8)
   batch_size: 64
   lr: 1.0e-4
   weight_decay: 1.0e-4
