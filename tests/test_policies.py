@@ -78,6 +78,8 @@ def test_bad_policy_value_is_one_line(cli):
     r = cli("train", "policy=transformer")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.strip().splitlines() == ["error: policy: expected one of ['act', 'bc_rnn', 'mtrnn'], got 'transformer'"]
+    sweep = cli("train", "-m", "policy=mtrnn,act,transformer")  # every point of a sweep is checked first
+    assert sweep.returncode == 2 and sweep.stderr.strip().splitlines()[-1].endswith("got 'transformer'")
 
 
 # -- ACT: temporal ensembling -----------------------------------------------------------------------------
