@@ -229,3 +229,19 @@ def test_bench_by_policy_measures_every_policy():
         assert 0 < r["policy_step_ms"]["median"] <= r["policy_step_ms"]["p90"]
     assert b["bc_rnn"]["params"] != b["act"]["params"]
     assert "| act |" in by_policy_markdown(b)
+
+
+@pytest.mark.slow
+def test_checkpoint_selection_works_for_another_policy(cli):
+    """``train.select`` goes through the same actor interface: BC-RNN's checkpoints run closed loop on the
+    validation seeds and the best one is ``best.pt`` (loadable with weights_only=True)."""
+    from egg_agent.policy.model import load_policy_checkpoint
+
+    r = cli(*TRAIN, "env.n_particles=12", "env.time_limit_steps=20", "policy=bc_rnn", "policy.bc_rnn.epochs=2",
+            "policy.bc_rnn.hidden_size=32", "train.select.every=1", "train.select.trials=1", "train.select.workers=1")
+    assert r.returncode == 0, r.stderr[-3000:]
+    sel = r.summary["selection"]
+    assert sel["curve"]["epoch"] == [1.0, 2.0] and sel["chosen"]["checkpoint"].endswith("best.pt")
+    ck = torch.load(sel["chosen"]["checkpoint"], weights_only=True)
+    _, model, _, _ = load_policy_checkpoint(ck, image_input="image")
+    assert model.policy_name == "bc_rnn"

@@ -3,7 +3,7 @@ MTRNN (Eqs. 5-10, Table II), the composed policy, and the training loss (Eq. 11)
 
 One concept per file: ``config`` (dataclasses + validation), ``io`` (T[t] layout), ``cae``,
 ``attention``, ``mtrnn`` (cell + TensorDict module), ``loss``, ``model`` (EggModel, the deployed
-policy). The speed-ups, tested equal to the readable cell, are in :mod:`egg_agent.policy.fast`. Names below are imported lazily, so ``import egg_agent.policy.config``
+policy); the ``policy`` group's other algorithms, one file each: ``act``, ``bc_rnn``, and ``registry``. The speed-ups, tested equal to the readable cell, are in :mod:`egg_agent.policy.fast`. Names below are imported lazily, so ``import egg_agent.policy.config``
 (done by the CLI's config schema) stays light.
 """
 
@@ -17,6 +17,8 @@ _EXPORTS = {
     "MTRNN": "mtrnn", "MTRNNCell": "mtrnn", "OUT_KEYS": "mtrnn", "STATE_KEYS": "mtrnn", "plain_sequence": "mtrnn",
     "EggModel": "model", "build_model": "model", "load_policy_checkpoint": "model", "make_io_module": "model",
     "make_policy": "model",
+    "PolicyConfig": "config", "ACTConfig": "config", "BCRNNConfig": "config", "POLICY_NAMES": "config",
+    "ACTPolicy": "act", "BCRNNPolicy": "bc_rnn", "build_policy_net": "registry", "state_sizes_of": "registry",
 }
 __all__ = list(_EXPORTS)
 
