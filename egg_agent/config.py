@@ -45,10 +45,11 @@ class SelectConfig:
 
 @dataclass
 class DaggerConfig:
-    """``train.dagger``: DAgger rounds after the MTRNN stage (Ross et al. 2011; not in the paper, off by
+    """``train.dagger``: DAgger rounds after the policy stage (Ross et al. 2011; not in the paper, off by
     default). Each round rolls out the current policy with a shadow scripted expert (executing the
     expert's command with probability ``beta`` per step), stores every visited state labelled with the
-    expert's command, and trains the MTRNN ``epochs`` more epochs on the demos + every round so far."""
+    expert's command, and trains the policy (MTRNN, ACT or BC-RNN) ``epochs`` more epochs on the demos +
+    every round so far."""
 
     rounds: int = 0
     #: beta per round (the last value repeats for later rounds)
@@ -398,8 +399,6 @@ def validate(cfg: DictConfig) -> None:
     for key in ("episodes", "steps", "epochs", "policy_steps"):
         _check(bp[key] >= (2 if key == "steps" else 1), f"bench.by_policy.{key}", "a positive integer (steps >= 2)", bp[key])
     if cfg.policy.name != "mtrnn":
-        _check(not ("dagger" in t.stages and dg.rounds > 0), "train.dagger",
-               f"policy=mtrnn (DAgger is MTRNN-only for now; policy is {cfg.policy.name})", cfg.policy.name)
         _check(not feedback_overrides(e), "eval.feedback",
                f"null with policy={cfg.policy.name} (Eq. 10's feedback rates are the MTRNN's)", dict(feedback_overrides(e)))
     validate_data_config(cfg.data)

@@ -69,9 +69,9 @@ def test_bad_policy_settings_are_config_errors(override, needle):
         validate(_compose("policy=act", override))
 
 
-def test_dagger_is_mtrnn_only():
-    with pytest.raises(ConfigError, match=r"train\.dagger: .*MTRNN-only"):
-        validate(_compose("+experiment=dagger_quickstart", "policy=bc_rnn"))
+def test_feedback_rates_are_mtrnn_only():
+    with pytest.raises(ConfigError, match=r"eval\.feedback: expected null with policy=bc_rnn"):
+        validate(_compose("policy=bc_rnn", "eval.feedback.image=0.8"))
 
 
 def test_bad_policy_value_is_one_line(cli):
@@ -245,3 +245,17 @@ def test_checkpoint_selection_works_for_another_policy(cli):
     ck = torch.load(sel["chosen"]["checkpoint"], weights_only=True)
     _, model, _, _ = load_policy_checkpoint(ck, image_input="image")
     assert model.policy_name == "bc_rnn"
+
+
+@pytest.mark.slow
+def test_dagger_works_for_another_policy(cli):
+    """``train.dagger`` with ACT: a round of its rollouts relabelled by the synced expert, then ACT trains on
+    demos + the round with its own loss."""
+    r = cli(*TRAIN, "env.n_particles=12", "env.time_limit_steps=20", "policy=act", "policy.act.epochs=1",
+            "policy.act.hidden_dim=32", "policy.act.dim_feedforward=64", "train.stages=[cae,features,mtrnn,dagger]",
+            "train.dagger.rounds=1", "train.dagger.trials=1", "train.dagger.epochs=2", "train.dagger.workers=1")
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = r.summary
+    assert s["epochs"] == {"cae": 1, "act": 1, "dagger": 2} and s["dagger"]["beta"] == [0.5]
+    assert (r.run_dir / "dagger" / "round_0" / "meta.json").is_file()
+    assert set(s["final_loss"]["dagger"]) == {"total", "l1", "kl"}

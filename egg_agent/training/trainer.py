@@ -352,8 +352,8 @@ class Trainer:
                 self.log(stage, epoch + 1, metrics)
             bar.update(1)
             bar.set_postfix(loss=f"{metrics['total']:.5f}")
-            if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < epochs:
-                self.save(stage, epoch + 1, {stage: opt.state_dict()})
+            if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < epochs:  # dagger's optimiser: under "mtrnn"
+                self.save(stage, epoch + 1, {"mtrnn" if stage == "dagger" else stage: opt.state_dict()})
             if t.select.every and ((epoch + 1) % t.select.every == 0 or epoch + 1 == epochs):
                 self.select_checkpoint(stage, epoch + 1, opt)
         bar.close()
@@ -408,26 +408,33 @@ class Trainer:
     # -- stage: dagger ----------------------------------------------------------------------------
     def stage_dagger(self) -> None:
         """``train.dagger``: rounds of rollouts of the current policy relabelled by the scripted expert
-        (:mod:`egg_agent.rollout.dagger`), each followed by ``dagger.epochs`` MTRNN epochs on the demos +
-        every round so far (the aggregate; the optimiser and the normaliser carry on). Round r's data is
+        (:mod:`egg_agent.rollout.dagger`), each followed by ``dagger.epochs`` epochs of the policy (the MTRNN,
+        or the ``policy`` group's other algorithm with its own loss) on the demos + every round so far (the
+        aggregate; the optimiser and the normaliser carry on). Round r's data is
         ``<run dir>/dagger/round_<r>``; a resumed run reuses the rounds already on disk."""
+        from egg_agent.policy.registry import state_sizes_of
         from egg_agent.rollout.dagger import dagger_rollouts
         from egg_agent.rollout.evaluate import env_config_for
-        from egg_agent.rollout.runner import state_sizes
 
         t, dg = self.cfg.train, self.cfg.train.dagger
         if int(dg.rounds) == 0:
             note("note: stage dagger skipped: train.dagger.rounds is 0")
             return
-        if "mtrnn" not in self.done:
-            raise ConfigError("train.stages: the dagger stage needs a trained MTRNN: add 'mtrnn' before it")
+        mtrnn = self.policy_stage == "mtrnn"
+        if self.policy_stage not in self.done:
+            raise ConfigError("train.stages: the dagger stage needs a trained " + ("MTRNN" if mtrnn else "policy")
+                              + ": add 'mtrnn' before it")
         if any(e.get("source") != "sim" for e in self.ds.episodes):
             raise ConfigError("train.dagger: DAgger needs the sim's expert; the training data are not sim demos")
         env_cfg = env_config_for(self.cfg, self.model_cfg)
-        sizes = state_sizes(self.model.mtrnn.cell)
+        sizes = state_sizes_of(self.model)
         demos = self.io_sequences(self.ds)
         rounds, history = [], self.history.setdefault("dagger_rounds", {})
-        opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
+        if mtrnn:
+            opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr)
+        else:
+            pc = self.cfg.policy[self.policy_stage]
+            opt = torch.optim.AdamW(self.model.net.parameters(), lr=float(pc.lr), weight_decay=float(pc.weight_decay))
         epoch, optim_state = self._resume_point("dagger")
         start_round, epoch0 = divmod(epoch, int(dg.epochs))
         if optim_state:
@@ -455,7 +462,11 @@ class Trainer:
             T, target, mask = cat_padded([demos, *rounds])
             first = epoch0 if k == start_round else 0
             torch.set_num_threads(int(t.threads))
-            self.fit_mtrnn("dagger", T, target, mask, opt, k * int(dg.epochs) + first, (k + 1) * int(dg.epochs))
+            if mtrnn:
+                self.fit_mtrnn("dagger", T, target, mask, opt, k * int(dg.epochs) + first, (k + 1) * int(dg.epochs))
+            else:
+                self.fit_policy("dagger", self.model.net.training_data(T, target, mask), opt,
+                                k * int(dg.epochs) + first, (k + 1) * int(dg.epochs), int(pc.batch_size))
         self.done.append("dagger")
 
     def batches(self, T: torch.Tensor, mask: torch.Tensor, batch: int):
