@@ -20,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from egg_agent.data.config import DataConfig, validate_data_config
 from egg_agent.errors import ConfigError
-from egg_agent.policy.config import ModelConfig
+from egg_agent.policy.config import ModelConfig, PolicyConfig
 from envs.config import EnvConfig
 
 STAGES = ("cae", "features", "mtrnn", "dagger")
@@ -45,10 +45,11 @@ class SelectConfig:
 
 @dataclass
 class DaggerConfig:
-    """``train.dagger``: DAgger rounds after the MTRNN stage (Ross et al. 2011; not in the paper, off by
+    """``train.dagger``: DAgger rounds after the policy stage (Ross et al. 2011; not in the paper, off by
     default). Each round rolls out the current policy with a shadow scripted expert (executing the
     expert's command with probability ``beta`` per step), stores every visited state labelled with the
-    expert's command, and trains the MTRNN ``epochs`` more epochs on the demos + every round so far."""
+    expert's command, and trains the policy (MTRNN, ACT or BC-RNN) ``epochs`` more epochs on the demos +
+    every round so far."""
 
     rounds: int = 0
     #: beta per round (the last value repeats for later rounds)
@@ -272,6 +273,19 @@ class ReportConfig:
 
 
 @dataclass
+class BenchPoliciesConfig:
+    """``bench.by_policy``: the ``policy`` group's algorithms measured alike on the same synthetic data
+    (:mod:`egg_agent.analysis.bench_policies`), each in its own child process."""
+
+    enabled: bool = True
+    policies: list[str] = field(default_factory=lambda: ["mtrnn", "act", "bc_rnn"])
+    episodes: int = 32
+    steps: int = 300
+    epochs: int = 2
+    policy_steps: int = 200
+
+
+@dataclass
 class BenchConfig:
     policy_steps: int = 200
     rss_steps: int = 1000
@@ -289,6 +303,7 @@ class BenchConfig:
     sim: bool = True
     #: steps of the sim episode (None: the env's default episode length)
     sim_steps: Optional[int] = None
+    by_policy: BenchPoliciesConfig = field(default_factory=BenchPoliciesConfig)
 
 
 @dataclass
@@ -299,6 +314,8 @@ class EggConfig:
     seed: int = 0
     env: EnvConfig = field(default_factory=EnvConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
+    #: the learning algorithm of the policy stage (the ``policy`` group: mtrnn | act | bc_rnn)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
     data: DataConfig = field(default_factory=DataConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     collect: CollectConfig = field(default_factory=CollectConfig)
@@ -364,6 +381,7 @@ def _validate_expert(overrides) -> None:
 
 def validate(cfg: DictConfig) -> None:
     """Range checks the schema's types cannot express; raises ConfigError naming the key."""
+    from egg_agent.policy.config import POLICY_NAMES, validate_policy
     from egg_agent.policy.config import validate as validate_model
 
     t = cfg.train
@@ -434,6 +452,22 @@ def validate(cfg: DictConfig) -> None:
     for k, v in feedback_overrides(e).items():
         _check(0.0 <= v <= 1.0, f"eval.feedback.{k}", "a number in [0, 1] or null (the checkpoint's rate)", v)
     validate_model(cfg.model)
+    validate_policy(cfg.policy)
+    if cfg.policy.name != "mtrnn":  # options of the MTRNN's training loop that the other policies' loop lacks
+        for key, on in (("modality_dropout", bool(t.modality_dropout)), ("input_noise_by_modality", bool(t.input_noise_by_modality)),
+                        ("loss_weights", bool(t.loss_weights)), ("val_fraction", t.val_fraction > 0),
+                        ("weight_decay", t.weight_decay > 0)):
+            _check(not on, f"train.{key}", f"its default with policy={cfg.policy.name} (an MTRNN-only option; "
+                   f"policy.{cfg.policy.name} has its own weight_decay)" if key == "weight_decay" else
+                   f"its default with policy={cfg.policy.name} (an MTRNN-only option for now)", t[key])
+    bp = cfg.bench.by_policy
+    for p in bp.policies:
+        _check(p in POLICY_NAMES, "bench.by_policy.policies", f"names from {list(POLICY_NAMES)}", p)
+    for key in ("episodes", "steps", "epochs", "policy_steps"):
+        _check(bp[key] >= (2 if key == "steps" else 1), f"bench.by_policy.{key}", "a positive integer (steps >= 2)", bp[key])
+    if cfg.policy.name != "mtrnn":
+        _check(not feedback_overrides(e), "eval.feedback",
+               f"null with policy={cfg.policy.name} (Eq. 10's feedback rates are the MTRNN's)", dict(feedback_overrides(e)))
     validate_data_config(cfg.data)
 
 

@@ -6,7 +6,9 @@ Reads top to bottom like one of TorchRL's sota-implementations:
 2. fit the paper's min-max normalisation on it (or take it from the checkpoint being resumed);
 3. ``cae``: train one CAE per image view on MSE reconstruction (Eq. 1) with Adam; PNG grid;
 4. ``features``: encode every frame once with the trained encoders (stored in the run's data cache);
-5. ``mtrnn``: BPTT over whole episodes (padding masked) or slices, Eq. 11, Adam;
+5. ``mtrnn``: the policy stage. The MTRNN (``policy=mtrnn``, the default): BPTT over whole episodes
+   (padding masked) or slices, Eq. 11, Adam; another ``policy`` (``act``, ``bc_rnn``): that algorithm's
+   own samples and loss on the same IO vectors and targets (:meth:`Trainer.stage_policy`);
 6. the next-step prediction error (feedback rates as configured) of the model and of the "hold" and
    "linear" predictors on the training data (``summary.json`` -> ``next_step_mse``), and with
    ``data.eval_dirs`` on the held-out logs too (also ``eval_mse``).
@@ -36,7 +38,7 @@ from egg_agent.data.normalize import Normalizer
 from egg_agent.errors import ConfigError, DataError
 from egg_agent.logs import make_logger, note, progress
 from egg_agent.policy.cae import to_unit_float
-from egg_agent.policy.config import IMAGE_VIEWS, model_config_from_dict
+from egg_agent.policy.config import IMAGE_VIEWS, model_config_from_dict, policy_config_from_dict
 from egg_agent.policy.fast.bptt import fused_supported
 from egg_agent.policy.io import IO_KEY, drop_modalities, io_layout, masked_modality_mse
 from egg_agent.policy.loss import mtrnn_loss, mtrnn_predict
@@ -163,6 +165,8 @@ class Trainer:
         self.resume = resume
         #: the MTRNN weights of the best validation epoch so far (``train.val_fraction``), else None
         self.val_best: dict | None = dict(resume["val_best"]) if resume and resume.get("val_best") else None
+        #: the policy stage's name in checkpoints, histories and summaries: the algorithm's ("mtrnn", "act", ...)
+        self.policy_stage = model.policy_name
         full = to_container(cfg)
         full["model"] = asdict(model_cfg)  # the model as built (modalities the data provides)
         self.config_json = json.dumps(full)
@@ -282,6 +286,8 @@ class Trainer:
         t = self.cfg.train
         if self.image_views() and "features" not in self.done:
             raise ConfigError("train.stages: the mtrnn stage needs image features: add 'features' (and 'cae')")
+        if self.policy_stage != "mtrnn":
+            return self.stage_policy()
         T, target, mask = self.io_sequences(self.ds)
         opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr, weight_decay=float(t.weight_decay))
         start, optim_state = self._resume_point("mtrnn")
@@ -391,19 +397,59 @@ class Trainer:
             vec[a:b] = float(by.get(m, by.get("image", t.input_noise) if m.startswith("image_") else t.input_noise))
         return vec if bool((vec > 0).any()) else None
 
+    # -- the policy stage of another algorithm (policy=act | bc_rnn) --------------------------------
+    def stage_policy(self) -> None:
+        """The policy stage of ``policy.name`` (:mod:`egg_agent.policy.registry`): its samples from the same
+        IO vectors T[t] and targets as the MTRNN's (``io_sequences``), its loss, AdamW with ``policy.<name>``'s
+        ``lr`` / ``weight_decay``, ``policy.<name>.epochs`` epochs; ``train.input_noise``, ``grad_clip``,
+        checkpoints, logging and ``train.select`` as for the MTRNN."""
+        name = self.policy_stage
+        pc = self.cfg.policy[name]
+        T, target, mask = self.io_sequences(self.ds)
+        net = self.model.net
+        data = net.training_data(T, target, mask)
+        opt = torch.optim.AdamW(net.parameters(), lr=float(pc.lr), weight_decay=float(pc.weight_decay))
+        start, optim_state = self._resume_point(name)
+        if optim_state:
+            opt.load_state_dict(optim_state[name])
+        self.fit_policy(name, data, opt, start, int(pc.epochs), int(pc.batch_size))
+        self.done.append(name)
+
+    def fit_policy(self, stage: str, data: dict, opt, start: int, epochs: int, batch_size: int) -> None:
+        """Epochs ``start..epochs`` of the policy network's own loss on ``data`` (its ``training_data``)."""
+        t = self.cfg.train
+        net = self.model.net
+        loss_fn = net.make_loss()
+        bar = progress(epochs - start, stage, t.progress)
+        for epoch in range(start, epochs):
+            net.train()
+            metrics = policy_epoch(net, loss_fn, data, opt, batch_size, self.gen, float(t.input_noise), float(t.grad_clip))
+            if not np.isfinite(metrics["total"]):
+                raise DataError(f"{stage}: the loss became non-finite at epoch {epoch + 1} (lower policy.{stage}.lr?)")
+            self.epochs[stage] = epoch + 1
+            if (epoch + 1) % t.log_every == 0 or epoch + 1 == epochs:
+                self.log(stage, epoch + 1, metrics)
+            bar.update(1)
+            bar.set_postfix(loss=f"{metrics['total']:.5f}")
+            if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < epochs:  # dagger's optimiser: under "mtrnn"
+                self.save(stage, epoch + 1, {"mtrnn" if stage == "dagger" else stage: opt.state_dict()})
+            if t.select.every and ((epoch + 1) % t.select.every == 0 or epoch + 1 == epochs):
+                self.select_checkpoint(stage, epoch + 1, opt)
+        bar.close()
+
     # -- rollout-based checkpoint selection ---------------------------------------------------------
     def select_checkpoint(self, stage: str, epoch: int, opt) -> None:
         """``train.select``: the current policy closed loop on the validation seeds; the best so far is
         ``checkpoints/best.pt``. The curve (success and egg-state means per check) goes to the history."""
         import shutil
 
+        from egg_agent.policy.registry import state_sizes_of
         from egg_agent.rollout.episodes import VALIDATION_BASE, make_schedule
         from egg_agent.rollout.evaluate import EGG_STATE_FIELDS, egg_state_means, env_config_for, run_episodes
-        from egg_agent.rollout.runner import state_sizes
 
         sel = self.cfg.train.select
-        path = self.save(stage, epoch, {"mtrnn": opt.state_dict()})
-        sizes = state_sizes(self.model.mtrnn.cell)
+        path = self.save(stage, epoch, {"mtrnn" if stage == "dagger" else stage: opt.state_dict()})
+        sizes = state_sizes_of(self.model)
         schedule = make_schedule(list(self.cfg.collect.ingredients), [float(h) for h in self.cfg.collect.heats],
                                  int(sel.trials), seed=int(self.cfg.seed), base=VALIDATION_BASE, mode="policy")
         acc = run_episodes(schedule, env_config_for(self.cfg, self.model_cfg),
@@ -414,7 +460,7 @@ class Trainer:
         egg = egg_state_means(outs)
         bad = sum(o["raw"] + o["burnt"] + o["pushed_out"] for o in outs) / len(outs)
         curve = self.history.setdefault("selection", {})
-        for k, v in (("epoch", float(self.epochs.get("mtrnn", 0) + self.epochs.get("dagger", 0))),
+        for k, v in (("epoch", float(self.epochs.get(self.policy_stage, 0) + self.epochs.get("dagger", 0))),
                      ("success_rate", rate), ("bad_particles", bad),
                      *((f"egg_{k}", float(egg[k])) for k in EGG_STATE_FIELDS)):
             curve.setdefault(k, []).append(v)
@@ -441,26 +487,33 @@ class Trainer:
     # -- stage: dagger ----------------------------------------------------------------------------
     def stage_dagger(self) -> None:
         """``train.dagger``: rounds of rollouts of the current policy relabelled by the scripted expert
-        (:mod:`egg_agent.rollout.dagger`), each followed by ``dagger.epochs`` MTRNN epochs on the demos +
-        every round so far (the aggregate; the optimiser and the normaliser carry on). Round r's data is
+        (:mod:`egg_agent.rollout.dagger`), each followed by ``dagger.epochs`` epochs of the policy (the MTRNN,
+        or the ``policy`` group's other algorithm with its own loss) on the demos + every round so far (the
+        aggregate; the optimiser and the normaliser carry on). Round r's data is
         ``<run dir>/dagger/round_<r>``; a resumed run reuses the rounds already on disk."""
+        from egg_agent.policy.registry import state_sizes_of
         from egg_agent.rollout.dagger import dagger_rollouts
         from egg_agent.rollout.evaluate import env_config_for
-        from egg_agent.rollout.runner import state_sizes
 
         t, dg = self.cfg.train, self.cfg.train.dagger
         if int(dg.rounds) == 0:
             note("note: stage dagger skipped: train.dagger.rounds is 0")
             return
-        if "mtrnn" not in self.done:
-            raise ConfigError("train.stages: the dagger stage needs a trained MTRNN: add 'mtrnn' before it")
+        mtrnn = self.policy_stage == "mtrnn"
+        if self.policy_stage not in self.done:
+            raise ConfigError("train.stages: the dagger stage needs a trained " + ("MTRNN" if mtrnn else "policy")
+                              + ": add 'mtrnn' before it")
         if any(e.get("source") != "sim" for e in self.ds.episodes):
             raise ConfigError("train.dagger: DAgger needs the sim's expert; the training data are not sim demos")
         env_cfg = env_config_for(self.cfg, self.model_cfg)
-        sizes = state_sizes(self.model.mtrnn.cell)
+        sizes = state_sizes_of(self.model)
         demos = self.io_sequences(self.ds)
         rounds, history = [], self.history.setdefault("dagger_rounds", {})
-        opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr, weight_decay=float(t.weight_decay))
+        if mtrnn:
+            opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr, weight_decay=float(t.weight_decay))
+        else:
+            pc = self.cfg.policy[self.policy_stage]
+            opt = torch.optim.AdamW(self.model.net.parameters(), lr=float(pc.lr), weight_decay=float(pc.weight_decay))
         epoch, optim_state = self._resume_point("dagger")
         start_round, epoch0 = divmod(epoch, int(dg.epochs))
         if optim_state:
@@ -488,7 +541,11 @@ class Trainer:
             T, target, mask = cat_padded([demos, *rounds])
             first = epoch0 if k == start_round else 0
             torch.set_num_threads(int(t.threads))
-            self.fit_mtrnn("dagger", T, target, mask, opt, k * int(dg.epochs) + first, (k + 1) * int(dg.epochs))
+            if mtrnn:
+                self.fit_mtrnn("dagger", T, target, mask, opt, k * int(dg.epochs) + first, (k + 1) * int(dg.epochs))
+            else:
+                self.fit_policy("dagger", self.model.net.training_data(T, target, mask), opt,
+                                k * int(dg.epochs) + first, (k + 1) * int(dg.epochs), int(pc.batch_size))
         self.done.append("dagger")
 
     def batches(self, T: torch.Tensor, mask: torch.Tensor, batch: int):
@@ -523,17 +580,26 @@ class Trainer:
         Returns ``{"model" | "hold" | "linear": {"total", "motor", "torque", "tactile", "image"}}`` (None for a
         modality the model does not use)."""
         T, target, mask = self.io_sequences(ds)
-        self.model.mtrnn.eval()
+        layout = io_layout(self.model_cfg)
+        if self.policy_stage == "mtrnn":
+            self.model.mtrnn.eval()
+            model_pred = mtrnn_predict(self.model.mtrnn, T, impl="fast" if self.cfg.train.fused else "plain")
+        else:  # another policy predicts the motor command only: its other modalities are those of "hold"
+            (_, a, b), = [m for m in layout if m[0] == "motor"]
+            model_pred = T.clone()
+            model_pred[..., a:b] = self.model.net.predict_motor(T, mask)
         preds = {
-            "model": mtrnn_predict(self.model.mtrnn, T, impl="fast" if self.cfg.train.fused else "plain"),
+            "model": model_pred,
             "hold": T,
             "linear": torch.cat([T[:, :1], 2 * T[:, 1:] - T[:, :-1]], 1),
         }
         valid = mask[:, 1:] & mask[:, :-1]
         out = {}
         for name, y in preds.items():
-            per = masked_modality_mse(y[:, :-1], target[:, 1:], valid, io_layout(self.model_cfg))
+            per = masked_modality_mse(y[:, :-1], target[:, 1:], valid, layout)
             out[name] = {k: (float(per[k]) if k in per else None) for k in ("total", "motor", "torque", "tactile", "image")}
+        if self.policy_stage != "mtrnn":
+            out["model"] = {k: (v if k == "motor" else None) for k, v in out["model"].items()}
         return out
 
     def held_out(self, run_dir: Path) -> EggDataset:
@@ -570,6 +636,28 @@ def validation_window(mask: torch.Tensor, fraction: float) -> torch.Tensor:
                           f"of {int(lengths.min())} steps")
     steps = torch.arange(mask.shape[1])[None]
     return mask & (steps >= (lengths - n_val)[:, None])
+
+
+def policy_epoch(net, loss_fn, data: dict, opt, batch_size: int, generator: torch.Generator,
+                 input_noise: float = 0.0, grad_clip: float = 0.0) -> dict:
+    """One epoch of a policy network other than the MTRNN (its ``epoch_batches`` and ``make_loss``): Gaussian
+    noise of std ``input_noise`` on the inputs (``batch["obs"]``, the targets clean), the optimiser step,
+    ``grad_clip``. Returns the sample-weighted means of the loss's metrics."""
+    sums, n = {}, 0
+    for batch in net.epoch_batches(data, batch_size, generator):
+        if input_noise > 0:
+            batch = {**batch, "obs": batch["obs"] + input_noise * torch.randn(batch["obs"].shape, generator=generator)}
+        loss, metrics = loss_fn(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
+        opt.step()
+        w = int(batch["obs"].shape[0])
+        for k, v in metrics.items():
+            sums[k] = sums.get(k, 0.0) + float(v) * w
+        n += w
+    return {k: v / max(n, 1) for k, v in sums.items()}
 
 
 def cat_padded(parts) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -644,7 +732,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     ds = open_data(cfg, "train", run_dir)
     model_cfg = make_model_config(cfg, ds)
     norm = Normalizer.from_state_dict(resume["normalizer"]) if resume else ds.fit_normalizer(cfg.data.norm)
-    model = build_model(model_cfg)
+    policy_cfg = policy_config_from_dict(cfg.get("policy"))
+    model = build_model(model_cfg, None if policy_cfg.name == "mtrnn" else policy_cfg)
     if resume:
         try:
             model.load_state_dict(resume["model"])
@@ -662,7 +751,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     stages = [s for s in ("cae", "features", "mtrnn", "dagger") if s in t.stages]
     default_threads = torch.get_num_threads()
     for stage in stages:
-        if stage in trainer.done and not (stage == "features" and trainer.image_views()):
+        done_as = trainer.policy_stage if stage == "mtrnn" else stage  # the policy stage is done as its algorithm
+        if done_as in trainer.done and not (stage == "features" and trainer.image_views()):
             continue
         torch.set_num_threads(int(t.threads) if stage in ("mtrnn", "dagger") else int(t.cae_threads) or default_threads)
         getattr(trainer, f"stage_{stage}")()
@@ -673,7 +763,9 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         "name": cfg.name,
         "seed": int(cfg.seed),
         "stages": stages,
-        "epochs": {s: int(trainer.epochs.get(s, 0)) for s in ("cae", "mtrnn", "dagger") if s in stages},
+        "policy": trainer.policy_stage,
+        "epochs": {(trainer.policy_stage if s == "mtrnn" else s): int(trainer.epochs.get(trainer.policy_stage if s == "mtrnn" else s, 0))
+                   for s in ("cae", "mtrnn", "dagger") if s in stages},
         "final_loss": {s: {k: v[-1] for k, v in h.items()} for s, h in trainer.history.items()
                        if s not in ("dagger_rounds", "selection", "selection_best", "validation", "validation_best",
                                  "validation_hold")},
@@ -700,7 +792,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     if "dagger_rounds" in trainer.history:  # per round: its beta and how the mixed policy did in its rollouts
         summary["dagger"] = trainer.history["dagger_rounds"]
     next_step = {}
-    if "mtrnn" in trainer.done:
+    if trainer.policy_stage in trainer.done:
         next_step["train"] = trainer.next_step_mse(ds)
     if cfg.data.eval_dirs:
         held = trainer.held_out(run_dir)
