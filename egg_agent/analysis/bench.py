@@ -182,16 +182,17 @@ def _epoch(cell, t_seq, impl) -> tuple[float, float, float, dict]:
 
 
 def mtrnn_epoch_s(episodes: int = 32, steps: int = 500, cfg: ModelConfig | None = None, repeats: int = 3,
-                  plain_threads: int | None = None, ours_threads: int | None = None, plain_1thread: bool = True,
+                  plain_threads: int | None = None, ours_threads: int | None = 1, plain_1thread: bool = True,
                   builds: list[str] | tuple = ()) -> dict:
     """One MTRNN training epoch (forward + BPTT over ``episodes`` x ``steps``, the paper's sizes by
     default: 68-dim IO, Cf 30, Cs 7), ours ("fast": :mod:`egg_agent.policy.fast.bptt`) vs the plain
     per-step nn.Linear implementation, on the same weights and data in the same process.
 
-    Each runs at its best setting as a user's training would: ``ours`` at ``ours_threads`` (None: the
-    current torch setting; the C kernel splits its lane blocks between that many threads) and again at one
-    thread (``ours_1thread``); ``plain`` at ``plain_threads`` (None: the current setting) and, with
-    ``plain_1thread``, at one thread (it is faster than two here). Wall-clock seconds are the best of
+    Each runs at its best setting as a user's training would: ``ours`` at ``ours_threads`` torch threads
+    (default 1, the trainer's ``train.threads``) with the C kernel's lane blocks split between its own
+    threads (``kernel_threads``: :func:`egg_agent.policy.fast.ckernel.default_threads`, the process's
+    cores), and again with everything on one thread (``ours_1thread``); ``plain`` at ``plain_threads``
+    (None: the current setting) and, with ``plain_1thread``, at one thread (it is faster than two here). Wall-clock seconds are the best of
     ``repeats`` (``*_cpu``: process CPU seconds of that kind, less sensitive to other load on the machine).
     ``speedup`` is the faster ours over the faster plain. ``build``: the compiler, flags and lane count of
     the kernel. ``builds``: extra kernels measured at one thread, each a string of compiler flags appended
@@ -215,7 +216,9 @@ def mtrnn_epoch_s(episodes: int = 32, steps: int = 500, cfg: ModelConfig | None 
 
     _epoch(cell, t_seq[:, :8], "fast")  # warm-up (builds the C kernel on first use)
     res["ours"], res["ours_cpu"], loss_f, grads_f, res["ours_threads"] = measure("fast", ours_threads, repeats)
-    res["ours_1thread"], res["ours_1thread_cpu"], _, _, _ = measure("fast", 1, repeats)
+    res["kernel_threads"] = ckernel.default_threads()
+    with ckernel.threads(1):
+        res["ours_1thread"], res["ours_1thread_cpu"], _, _, _ = measure("fast", 1, repeats)
     n_plain = max(1, repeats - 1)
     res["plain"], res["plain_cpu"], loss_p, grads_p, res["plain_threads"] = measure("plain", plain_threads, n_plain)
     if plain_1thread:
@@ -231,9 +234,12 @@ def mtrnn_epoch_s(episodes: int = 32, steps: int = 500, cfg: ModelConfig | None 
         for flags in builds:
             with ckernel.using(ckernel.build(flags.split())) as lib:
                 _epoch(cell, t_seq[:, :8], "fast")
-                dt, dc, loss_b, _, _ = measure("fast", 1, repeats)
-                res["by_build"][flags] = {"ours_1thread": dt, "ours_1thread_cpu": dc, "speedup": best_plain / dt,
-                                          "loss_diff": abs(loss_b - loss_p), "build": dict(lib.build)}
+                dt, dc, loss_b, _, _ = measure("fast", ours_threads, repeats)
+                with ckernel.threads(1):
+                    dt1, dc1, _, _, _ = measure("fast", 1, repeats)
+                res["by_build"][flags] = {"ours": dt, "ours_cpu": dc, "ours_1thread": dt1, "ours_1thread_cpu": dc1,
+                                          "speedup": best_plain / min(dt, dt1), "loss_diff": abs(loss_b - loss_p),
+                                          "build": dict(lib.build)}
     return res
 
 

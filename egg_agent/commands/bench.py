@@ -33,8 +33,9 @@ def markdown(b: dict) -> str:
                      f"{p['fp32']['median']:.2f} / {p['fp32']['p90']:.2f} ms ({p['fp32'].get('weights_read_mb', 0):.1f} MB)", ""))
     e = b["mtrnn_epoch_s"]
     rows += [
-        (f"MTRNN epoch ({e['episodes']} ep × {e['steps']} steps, {e['io_dim']}-dim IO), ours ({e.get('kernel', '')}, "
-         f"{e['ours_threads']} thread)", f"{e['ours']:.3f} s", "≥ 10× faster than plain"),
+        (f"MTRNN epoch ({e['episodes']} ep × {e['steps']} steps, {e['io_dim']}-dim IO), ours ({e.get('kernel', '')}: "
+         f"kernel on {e.get('kernel_threads', 1)} threads, torch {e['ours_threads']})", f"{e['ours']:.3f} s",
+         "≥ 10× faster than plain"),
         (f"MTRNN epoch, plain per-step nn.Linear ({e['plain_threads']} threads)", f"{e['plain']:.3f} s", ""),
     ]
     if "plain_1thread" in e:
@@ -46,8 +47,9 @@ def markdown(b: dict) -> str:
         bd = e["build"]
         rows.append(("MTRNN kernel build", f"{bd['compiler']}; {bd['lanes']} lanes; `{' '.join(bd['flags'])}`", ""))
     for flags, r in (e.get("by_build") or {}).items():
-        rows.append((f"MTRNN epoch, ours built with `{flags}` ({r['build']['lanes']} lanes, 1 thread)",
-                     f"{r['ours_1thread']:.3f} s ({r['speedup']:.1f}×)", ""))
+        rows.append((f"MTRNN epoch, ours built with `{flags}` ({r['build']['lanes']} lanes): kernel on "
+                     f"{e.get('kernel_threads', '?')} threads / all on 1 thread",
+                     f"{r['ours']:.3f} s / {r['ours_1thread']:.3f} s ({r['speedup']:.1f}× plain)", ""))
     if "cae_train" in b:
         ct = b["cae_train"]
         rows.append((f"CAE training, {ct['image_size']} px, batch {ct['batch']}, {ct['optimizer']} "
@@ -75,6 +77,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     c = cfg.bench
     model_cfg = model_config_from_dict(cfg.model)
     note("bench: policy step latency ...")
+    machine = bench_model.machine_info()  # before the benchmarks change torch's thread setting
     out = {"policy_step_ms": bench_model.policy_step_ms(model_cfg, steps=int(c.policy_steps))}
     note("bench: MTRNN training epoch, ours vs plain ...")
     out["mtrnn_epoch_s"] = bench_model.mtrnn_epoch_s(episodes=int(c.mtrnn_episodes), steps=int(c.mtrnn_steps),
@@ -103,7 +106,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         out["by_policy"] = bench_by_policy(to_container(cfg.model), to_container(cfg.policy), list(bp.policies),
                                            int(bp.episodes), int(bp.steps), int(bp.epochs), int(bp.policy_steps),
                                            batch_episodes=int(cfg.data.batch_episodes))
-    out["machine"] = bench_model.machine_info()
+    out["machine"] = machine
     write_json(run_dir / "bench.json", out)
     md = markdown(out) + ("\n" + by_policy_markdown(out["by_policy"]) if out.get("by_policy") else "")
     write_text(run_dir / "bench.md", md)

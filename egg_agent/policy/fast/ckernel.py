@@ -8,8 +8,8 @@ loop is dominated by per-op overhead (~5 us per torch op here). This kernel runs
   matrix-vector products are broadcast-FMAs into register accumulators and the softmax over the IO
   dims needs no horizontal reductions. (A 16-lane vector on an AVX2 machine is split into two
   registers per value and the tiles spill: 4.7x slower, the cause of a 2x "speed-up" there);
-- blocks of lanes are independent: they are split between threads (torch's intra-op setting; the
-  call releases the GIL), each block with its own weight-gradient accumulators summed in a fixed order,
+- blocks of lanes are independent: they are split between threads (:func:`default_threads`: the
+  process's cores or ``$EGG_AGENT_MTRNN_THREADS``; the call releases the GIL), each block with its own weight-gradient accumulators summed in a fixed order,
   so results do not depend on the thread count;
 - forward: Eqs. 2-10 per step, storing the activations BPTT needs;
 - backward: the input-gradient recursion, with every weight gradient (a sum over steps of outer
@@ -484,9 +484,39 @@ def error() -> str | None:
 _pool: tuple[int, ThreadPoolExecutor] | None = None  # (pid, pool)
 
 
+_threads_override: int | None = None
+
+
+def default_threads() -> int:
+    """The kernel's worker threads: ``$EGG_AGENT_MTRNN_THREADS``, else the cores this process may run on.
+    Independent of torch's intra-op setting (the trainer runs the MTRNN stage at ``train.threads`` = 1,
+    where torch's own thread pool only slows the small surrounding tensor ops, and its spinning workers
+    would compete with the kernel's)."""
+    if _threads_override is not None:
+        return _threads_override
+    env = os.environ.get("EGG_AGENT_MTRNN_THREADS", "")
+    if env.strip():
+        return max(1, int(env))
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+@contextmanager
+def threads(n: int | None):
+    """The kernel's thread count inside the block (None: :func:`default_threads`'s)."""
+    global _threads_override
+    saved, _threads_override = _threads_override, (None if n is None else max(1, int(n)))
+    try:
+        yield
+    finally:
+        _threads_override = saved
+
+
 def _threads(nb: int, threads: int | None) -> int:
-    """Worker threads for ``nb`` blocks: ``threads`` (None: torch's intra-op setting), at most one per block."""
-    n = torch.get_num_threads() if threads is None else int(threads)
+    """Worker threads for ``nb`` blocks: ``threads`` (None: :func:`default_threads`), at most one per block."""
+    n = default_threads() if threads is None else int(threads)
     return max(1, min(n, nb))
 
 
@@ -530,7 +560,7 @@ def pack_weights(w: dict, attention: bool) -> dict:
 def forward(lib, t_seq, alpha, dec_f, rate_f, dec_s, rate_s, pw: dict, cf: int, cs: int, attention: bool,
             threads: int | None = None):
     """Forward loop on T [B, T, D]. Returns ``(y_IO [B, T, D], blocked activations for backward)``.
-    The blocks of ``lib.lanes`` episodes are split between ``threads`` threads (None: torch's setting)."""
+    The blocks of ``lib.lanes`` episodes are split between ``threads`` threads (None: :func:`default_threads`)."""
     b, steps, d = t_seq.shape
     lanes = lib.lanes
     nb = -(-b // lanes)
