@@ -156,3 +156,14 @@ def test_modality_dropout_trains_the_same_on_the_fused_path():
     torch.testing.assert_close(res["fast"][0], res["plain"][0], rtol=1e-5, atol=1e-6)
     for gf, gp in zip(res["fast"][1], res["plain"][1]):
         torch.testing.assert_close(gf, gp, rtol=1e-4, atol=1e-6)
+
+
+def test_a_gate_variant_is_a_row_of_its_own():
+    """Tables label a run trained with a non-paper gate <name>@attention(<kind>), unless its name says it."""
+    from egg_agent.policy.registry import policy_label
+
+    assert policy_label("quickstart", "mtrnn", "paper") == "quickstart"
+    assert policy_label("quickstart", "mtrnn", None) == "quickstart"
+    assert policy_label("quickstart", "mtrnn", "sigmoid") == "quickstart@attention(sigmoid)"
+    assert policy_label("best-sigmoid", "mtrnn", "sigmoid") == "best-sigmoid"
+    assert policy_label("paper_cpu", "act", "modality") == "paper_cpu@policy(act)@attention(modality)"

@@ -64,9 +64,11 @@ def find_runs(root: Path) -> list[dict]:
         c = OmegaConf.load(conf)
         name = str(c.get("name", "default"))
         policy = str((c.get("policy") or {}).get("name", "mtrnn"))
+        m = c.get("model") or {}
+        kind = str(m.get("attention_kind", "paper")) if m.get("attention", True) else None
         out.append({"dir": d, "command": str(c.get("command", "")), "name": name,
                     # a train run's row: its experiment, with the policy where it is not the MTRNN
-                    "label": policy_label(name, policy) if str(c.get("command", "")) == "train" else name,
+                    "label": policy_label(name, policy, kind) if str(c.get("command", "")) == "train" else name,
                     "seed": int(c.get("seed", 0)), "summary": summ})
     return out
 

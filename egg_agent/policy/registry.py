@@ -50,13 +50,18 @@ def state_sizes_of(model) -> dict:
     return model.net.state_sizes()
 
 
-def policy_label(name: str, policy: str) -> str:
+def policy_label(name: str, policy: str, attention_kind: str | None = None) -> str:
     """The row label of a run in tables: its experiment ``name``, with ``@policy(<policy>)`` appended
     when the policy is not the MTRNN and the experiment is not named for it (``act_cpu`` stays ``act_cpu``,
-    ``paper_cpu`` with ``policy=act`` is ``paper_cpu@policy(act)``)."""
-    if policy in (None, "mtrnn") or name == policy or name.startswith(f"{policy}_"):
-        return name
-    return f"{name}@policy({policy})"
+    ``paper_cpu`` with ``policy=act`` is ``paper_cpu@policy(act)``), and ``@attention(<kind>)`` for a gate
+    variant of ``model.attention_kind`` other than Eq. 4's that the name does not mention (``quickstart``
+    with ``attention=sigmoid`` is ``quickstart@attention(sigmoid)``: a row of its own, not pooled)."""
+    label = name
+    if not (policy in (None, "mtrnn") or name == policy or name.startswith(f"{policy}_")):
+        label = f"{name}@policy({policy})"
+    if attention_kind not in (None, "paper") and str(attention_kind) not in name:
+        label = f"{label}@attention({attention_kind})"
+    return label
 
 
 def policy_name_of(config: dict | None) -> str:

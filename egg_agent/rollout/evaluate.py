@@ -349,7 +349,8 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
             policy_name = policy_name_of(tconf)
         except (KeyError, TypeError, ValueError, AttributeError):
             pass
-        experiment = policy_label(experiment, policy_name)  # e.g. paper_cpu@policy(act): a row of its own
+        kind = str(getattr(model_cfg, "attention_kind", "paper")) if attention else None
+        experiment = policy_label(experiment, policy_name, kind)  # e.g. paper_cpu@policy(act): a row of its own
         if fb_over:  # another policy than the trained one: its own row in a report
             experiment = f"{experiment}@eval.feedback(" + ",".join(f"{k}={v:g}" for k, v in sorted(fb_over.items())) + ")"
         if e.takeover_step is not None:  # the expert finishes the episode: its own row too
