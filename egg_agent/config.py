@@ -58,6 +58,9 @@ class DaggerConfig:
     trials: int = 2
     epochs: int = 1000
     workers: int = 2
+    #: after each round's rollouts, this many more CAE epochs (Eq. 1) on the demos' and every round's frames
+    #: so far, then every feature re-encoded (0 = off: the CAEs stay as trained on the demos)
+    cae_epochs: int = 0
 
 
 @dataclass
@@ -425,6 +428,7 @@ def validate(cfg: DictConfig) -> None:
            "a non-empty list of numbers in [0, 1]", list(dg.beta))
     for key in ("trials", "epochs", "workers"):
         _check(dg[key] >= 1, f"train.dagger.{key}", "an integer >= 1", dg[key])
+    _check(dg.cae_epochs >= 0, "train.dagger.cae_epochs", "an integer >= 0 (0: off)", dg.cae_epochs)
     _check(t.select.every >= 0, "train.select.every", "an integer >= 0 (0: off)", t.select.every)
     for key in ("trials", "workers"):
         _check(t.select[key] >= 1, f"train.select.{key}", "an integer >= 1", t.select[key])

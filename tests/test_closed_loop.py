@@ -5,6 +5,7 @@ action, and ``train.dagger`` trains on demos + rounds; ``eval.takeover_step`` ha
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -64,11 +65,14 @@ def test_train_dagger_round_stores_expert_labels_and_retrains(cli, tmp_path):
             "collect.ingredients=[plain]", "collect.heats=[190]", "collect.progress=false", "train.cae_epochs=1",
             "train.mtrnn_epochs=3", "train.progress=false", "train.stages=[cae,features,mtrnn,dagger]",
             "train.dagger.rounds=2", "train.dagger.trials=1", "train.dagger.epochs=2", "train.dagger.workers=1",
-            "train.dagger.beta=[0.5,0.0]", "train.checkpoint_every=1"]
+            "train.dagger.beta=[0.5,0.0]", "train.checkpoint_every=1", "train.dagger.cae_epochs=1"]
     r = cli(*args)
     assert r.returncode == 0, r.stderr[-3000:]
     s = r.summary
     assert s["stages"] == ["cae", "features", "mtrnn", "dagger"] and s["epochs"]["dagger"] == 4
+    # train.dagger.cae_epochs: the CAEs trained again after each round on demos + rounds, features re-encoded
+    assert [set(c) for c in s["dagger"]["cae_loss"]] == [{"whole", "trimmed"}] * 2
+    assert all(0 < x < 1 for c in s["dagger"]["cae_loss"] for x in c.values())
     assert s["dagger"]["beta"] == [0.5, 0.0] and len(s["dagger"]["rollout_success"]) == 2
     for k in range(2):
         ds = EggDataset(r.run_dir / "dagger" / f"round_{k}")
@@ -82,6 +86,19 @@ def test_train_dagger_round_stores_expert_labels_and_retrains(cli, tmp_path):
     assert meta["dagger"]["beta"] == 0.0
     ck = torch.load(r.run_dir / "checkpoints" / "final.pt", weights_only=True)
     assert "dagger" in ck["done_stages"]
+    # the demos' cached features are the final CAE's encoding of their frames
+    from egg_agent.policy.cae import CAE
+    from egg_agent.policy.config import model_config_from_dict
+
+    demo = EggDataset(Path(s["dataset"]), cache_dir=r.run_dir / "data_cache" / "train")
+    conf = json.loads(ck["config"]) if isinstance(ck["config"], str) else ck["config"]
+    mc = model_config_from_dict(conf["model"])
+    cae = CAE(mc.cae, mc.cae.mid_whole)
+    cae.load_state_dict({k[len("caes.whole."):]: v for k, v in ck["model"].items() if k.startswith("caes.whole.")})
+    td = demo.load_episode(0)
+    with torch.no_grad():
+        enc = cae.eval().encode(td.get(("observation", "image", "whole")))
+    torch.testing.assert_close(td.get(("observation", "feature", "whole")), enc, atol=1e-5, rtol=1e-4)
 
 
 @pytest.mark.slow

@@ -23,6 +23,7 @@ never stopped.
 from __future__ import annotations
 
 import json
+import os
 import random
 import time
 from dataclasses import asdict
@@ -508,7 +509,7 @@ class Trainer:
         env_cfg = env_config_for(self.cfg, self.model_cfg)
         sizes = state_sizes_of(self.model)
         demos = self.io_sequences(self.ds)
-        rounds, history = [], self.history.setdefault("dagger_rounds", {})
+        rounds, round_sets, history = [], [], self.history.setdefault("dagger_rounds", {})
         if mtrnn:
             opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr, weight_decay=float(t.weight_decay))
         else:
@@ -534,6 +535,15 @@ class Trainer:
                     h = history.setdefault(key, [])
                     h[k:] = [value]
             ds = EggDataset(folder, cache_dir=self.run_dir / "data_cache" / f"dagger_{k}")
+            round_sets.append(ds)
+            if k >= start_round and int(dg.cae_epochs) > 0 and self.image_views():
+                # the CAEs learn the frames of the states the policy reaches, then every feature is re-encoded
+                self.refresh_caes([self.ds, *round_sets], int(dg.cae_epochs), k)
+                self.encode_features(self.ds)
+                demos = self.io_sequences(self.ds)
+                for d_ in round_sets[:-1]:
+                    self.encode_features(d_)
+                rounds = [self.io_sequences(d_) for d_ in round_sets[:-1]]
             self.encode_features(ds)
             rounds.append(self.io_sequences(ds))
             if k < start_round:
@@ -547,6 +557,34 @@ class Trainer:
                 self.fit_policy("dagger", self.model.net.training_data(T, target, mask), opt,
                                 k * int(dg.epochs) + first, (k + 1) * int(dg.epochs), int(pc.batch_size))
         self.done.append("dagger")
+
+    def refresh_caes(self, datasets: list[EggDataset], epochs: int, round_k: int) -> None:
+        """``train.dagger.cae_epochs``: ``epochs`` more epochs of Eq. 1 for every view's CAE on the frames of
+        ``datasets`` (the demos and the DAgger rounds so far: the frames of the states the policy reaches,
+        which the demos' frames do not show), each epoch on a fresh 1/``train.cae_frame_stride`` of them, with
+        a fresh (fused) Adam at ``train.cae_lr``; the losses go to the history as ``dagger_cae_<round>`` and
+        the last epoch's to ``summary.json`` → ``dagger.cae_loss[round]``. The caller re-encodes the features."""
+        t = self.cfg.train
+        default_threads = torch.get_num_threads()
+        torch.set_num_threads(int(t.cae_threads) or (os.cpu_count() or default_threads))
+        try:
+            for v in self.image_views():
+                key = ("observation", "image", v)
+                X = torch.cat([d.load_episode(i, with_features=False).get(key).contiguous()
+                               for d in datasets for i in range(len(d))])
+                cae = self.model.caes[v].train()
+                opt = cae_optimizer(cae.parameters(), t.cae_lr)
+                per_epoch = -(-X.shape[0] // t.cae_frame_stride)
+                for epoch in range(epochs):
+                    perm = torch.randperm(X.shape[0], generator=self.gen)[:per_epoch]
+                    total = sum(cae_train_step(cae, opt, X[perm[i:j]]) * (j - i)
+                                for i, j in cae_batches(perm.shape[0], t.cae_batch_size))
+                    self.log(f"dagger_cae_{round_k}", epoch + 1, {v: total / perm.shape[0]})
+                cae.eval()
+                last = self.history.setdefault("dagger_rounds", {}).setdefault("cae_loss", [])
+                last[round_k:] = [{**(last[round_k] if round_k < len(last) else {}), v: total / perm.shape[0]}]
+        finally:
+            torch.set_num_threads(default_threads)
 
     def batches(self, T: torch.Tensor, mask: torch.Tensor, batch: int):
         """Minibatches of one epoch: whole episodes (``data.slice_len == 0``), or random slices of
