@@ -195,7 +195,8 @@ def test_closed_loop_faults_through_the_cli(cli, real_logs, tmp_path):
     assert "trains on the readable cell" in tr.stderr
     ev = cli("evaluate", f"eval.checkpoint={tr.run_dir}", *EVAL, "eval.scene_measures=true")
     assert ev.returncode == 0, ev.stderr[-3000:]
-    assert ev.summary["faults"] == [] and ev.summary["experiment"] == "smoke"
+    base = "smoke@attention(modality)"  # a gate variant's runs are a row of their own
+    assert ev.summary["faults"] == [] and ev.summary["experiment"] == base
     arr = np.load(ev.run_dir / _records(ev.run_dir)[0]["arrays"])
     assert arr["pan_occlusion"].shape == arr["doneness"].shape == (_records(ev.run_dir)[0]["steps"], 1)
     assert (ev.run_dir / "attention_scene.json").is_file() is False  # figures off: no figure inputs written
@@ -205,7 +206,7 @@ def test_closed_loop_faults_through_the_cli(cli, real_logs, tmp_path):
     assert fv.returncode == 0, fv.stderr[-3000:]
     s = fv.summary
     assert [f["kind"] for f in s["faults"]] == ["noise", "noise", "occlude", "zero"] and s["faults"][0]["std"] == math.inf
-    assert s["experiment"] == f"smoke@faults({s['faults_label']})" and s["commands_finite"]
+    assert s["experiment"] == f"{base}@faults({s['faults_label']})" and s["commands_finite"]
     assert s["safety_events"]["nonfinite-action"] > 0  # the NaN prediction was caught
     lim = make_egg_env("plain", 190, seed=0).physics.joint_range()
     for rec in _records(fv.run_dir):
@@ -223,12 +224,12 @@ def test_closed_loop_faults_through_the_cli(cli, real_logs, tmp_path):
     rep = cli("report", f"report.path={tmp_path / 'outputs' / 'evaluate'}", "report.evaluate=false", "report.figures=true")
     assert rep.returncode == 0, rep.stderr[-3000:]
     rob = rep.summary["robustness"]
-    assert rob["columns"] == ["no fault", s["faults_label"]] and set(rob["rows"]) == {"smoke"}
-    cell = rob["rows"]["smoke"][s["faults_label"]]
+    assert rob["columns"] == ["no fault", s["faults_label"]] and set(rob["rows"]) == {base}
+    cell = rob["rows"][base][s["faults_label"]]
     assert cell["success_mean"] == s["success_rate"] and cell["raw"] == pytest.approx(s["egg"]["raw"])
     md = (rep.run_dir / "report.md").read_text()
     assert "## Robustness under sensor faults" in md and "## Where the attention goes" in md
-    assert set(rep.summary["attention_scene"]) == {"smoke", s["experiment"]}
+    assert set(rep.summary["attention_scene"]) == {base, s["experiment"]}
     assert any("attention vs the scene" in k for k in rep.summary["figures"])
 
 
