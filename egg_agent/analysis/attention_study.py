@@ -5,20 +5,18 @@ and touch as the egg changes. From evaluation rollouts run with ``eval.scene_mea
 ``pan_occlusion``: the fraction of the pan the arm and turner hide in the head camera, and ``doneness``:
 the egg's mean doneness, docs/sim.md "Scene measures") and the per-step gate A[t] [T, D], this module
 gives, per modality (A averaged over the modality's IO dims), the Pearson correlation with each measure
-over all steps of the saved episodes (:func:`attention_scene_stats`) and a figure of binned means
-(:func:`attention_scene_figure`).
+over all steps of the saved episodes (:func:`attention_scene_stats`); the figure of binned means is
+:func:`egg_agent.analysis.figures.attention_scene_figure`.
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 
 MEASURES = ("pan_occlusion", "doneness")
 
 
-def _pooled(episodes, layout) -> dict[str, np.ndarray] | None:
+def pooled_scene(episodes, layout) -> dict[str, np.ndarray] | None:
     """Per-step ``{modality: mean A, "pan_occlusion", "doneness"}`` over the episodes that have all three
     (non-finite steps dropped); None if none has."""
     cols: dict[str, list] = {}
@@ -38,7 +36,7 @@ def _pooled(episodes, layout) -> dict[str, np.ndarray] | None:
     return {k: v[ok] for k, v in out.items()}
 
 
-def _pearson(x: np.ndarray, y: np.ndarray) -> float | None:
+def pearson(x: np.ndarray, y: np.ndarray) -> float | None:
     if len(x) < 3 or np.std(x) < 1e-12 or np.std(y) < 1e-12:
         return None  # a constant series (e.g. A == 1 without the gate) has no correlation
     return round(float(np.corrcoef(x, y)[0, 1]), 4)
@@ -48,45 +46,17 @@ def attention_scene_stats(episodes, layout) -> dict | None:
     """``{"steps": n, "episodes": k, "correlation": {measure: {modality: r | None}}, "mean": {modality:
     mean A}, "measure_mean": {measure: mean}}`` over ``episodes`` ([(record, arrays)]); None without the
     scene measures."""
-    pool = _pooled(episodes, layout)
+    pool = pooled_scene(episodes, layout)
     if pool is None:
         return None
     mods = [m for m, _, _ in layout]
     return {
         "steps": int(len(pool[MEASURES[0]])),
         "episodes": sum(1 for _, a in episodes if a.get("attention") is not None and all(a.get(m) is not None for m in MEASURES)),
-        "correlation": {meas: {m: _pearson(pool[m], pool[meas]) for m in mods} for meas in MEASURES},
+        "correlation": {meas: {m: pearson(pool[m], pool[meas]) for m in mods} for meas in MEASURES},
         "mean": {m: round(float(pool[m].mean()), 5) if len(pool[m]) else None for m in mods},
         "measure_mean": {meas: round(float(pool[meas].mean()), 4) if len(pool[meas]) else None for meas in MEASURES},
     }
-
-
-def attention_scene_figure(episodes, layout, path: Path, title: str = "", bins: int = 8) -> Path | None:
-    """Two panels: per-modality mean attention (binned means, each modality's series) against (a) the
-    pan's occluded fraction and (b) the egg's doneness, correlations in the legend."""
-    from egg_agent.analysis.figures import MODALITY_LABELS, plt, save_fig
-
-    pool = _pooled(episodes, layout)
-    if pool is None or not len(pool[MEASURES[0]]):
-        return None
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
-    labels = {"pan_occlusion": "fraction of the pan hidden by the arm", "doneness": "egg doneness (mean)"}
-    for ax, meas in zip(axes, MEASURES):
-        x = pool[meas]
-        edges = np.linspace(x.min(), x.max() + 1e-9, bins + 1)
-        idx = np.clip(np.digitize(x, edges) - 1, 0, bins - 1)
-        centres = 0.5 * (edges[:-1] + edges[1:])
-        for m, _, _ in layout:
-            y = pool[m]
-            means = np.array([y[idx == b].mean() if (idx == b).any() else np.nan for b in range(bins)])
-            r = _pearson(y, x)
-            ax.plot(centres, means, marker="o", ms=3, label=f"{MODALITY_LABELS.get(m, m)} (r={'–' if r is None else f'{r:+.2f}'})")
-        ax.set_xlabel(labels[meas])
-        ax.legend(fontsize=7)
-    axes[0].set_ylabel("mean attention A")
-    fig.suptitle(title or "where the attention goes (Fig. 9)")
-    fig.tight_layout()
-    return save_fig(fig, Path(path))
 
 
 def correlation_markdown(stats_by_name: dict[str, dict]) -> str:

@@ -26,6 +26,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from egg_agent.analysis.attention_study import MEASURES, attention_scene_stats, pearson, pooled_scene  # noqa: E402
 from egg_agent.atomic import atomic_path, write_text  # noqa: E402
 
 MODALITY_LABELS = {"image_whole": "whole image", "image_trimmed": "trimmed image", "torque": "torque",
@@ -339,8 +340,6 @@ def eval_figures(run_dir: Path, records: list[dict], model_cfg, ckpt_path: str |
             p = attention_motor(a["attention"], layout, fdir / "attention_motor.png", f"attention on motor joints ({tag})")
             if p:
                 out["attention_motor"] = str(p)
-        from egg_agent.analysis.attention_study import attention_scene_figure, attention_scene_stats
-
         stats = attention_scene_stats(eps, layout)  # eval.scene_measures: Fig. 9's attention vs the scene
         if stats is not None:
             from egg_agent.atomic import write_json
@@ -392,3 +391,30 @@ def write_index(path: Path, title: str, items: list[tuple[str, str]], preamble: 
             lines += [f"## {name}", "", f"![{name}]({rel})", ""]
     write_text(path, "\n".join(lines))
     return Path(path)
+
+
+def attention_scene_figure(episodes, layout, path: Path, title: str = "", bins: int = 8) -> Path | None:
+    """Two panels: per-modality mean attention (binned means, each modality's series) against (a) the
+    pan's occluded fraction and (b) the egg's doneness, correlations in the legend (the pooled steps of
+    :mod:`egg_agent.analysis.attention_study`)."""
+    pool = pooled_scene(episodes, layout)
+    if pool is None or not len(pool[MEASURES[0]]):
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    labels = {"pan_occlusion": "fraction of the pan hidden by the arm", "doneness": "egg doneness (mean)"}
+    for ax, meas in zip(axes, MEASURES):
+        x = pool[meas]
+        edges = np.linspace(x.min(), x.max() + 1e-9, bins + 1)
+        idx = np.clip(np.digitize(x, edges) - 1, 0, bins - 1)
+        centres = 0.5 * (edges[:-1] + edges[1:])
+        for m, _, _ in layout:
+            y = pool[m]
+            means = np.array([y[idx == b].mean() if (idx == b).any() else np.nan for b in range(bins)])
+            r = pearson(y, x)
+            ax.plot(centres, means, marker="o", ms=3, label=f"{MODALITY_LABELS.get(m, m)} (r={'–' if r is None else f'{r:+.2f}'})")
+        ax.set_xlabel(labels[meas])
+        ax.legend(fontsize=7)
+    axes[0].set_ylabel("mean attention A")
+    fig.suptitle(title or "where the attention goes (Fig. 9)")
+    fig.tight_layout()
+    return save_fig(fig, Path(path))

@@ -496,7 +496,7 @@ def report(cfg: DictConfig, run_dir: Path) -> dict:
     write_text(out_dir / "report.md", text)
     figs = report_figures(cfg, exps, out_dir / "figures") if r.figures else {}
     if r.figures and scene:
-        from egg_agent.analysis.attention_study import attention_scene_figure
+        from egg_agent.analysis.figures import attention_scene_figure
 
         for i, (name, v) in enumerate(scene.items()):
             p = attention_scene_figure(v["episodes"], v["layout"], out_dir / "figures" / f"attention_scene_{i}.png",
