@@ -16,6 +16,22 @@ TINY_EVAL = ["eval.ingredients=[plain,corn]", "eval.heats=[180,190]", "eval.tria
              "eval.chunk_steps=16"]
 
 
+def compose_train(*overrides):
+    """The ``train`` command's composed config (the package's Hydra configs, structured schema registered)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from egg_agent.cli import conf_dir
+    from egg_agent.config import register
+
+    register()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=["command=train", *overrides])
+    GlobalHydra.instance().clear()
+    return cfg
+
+
 def tiny_model_config(attention: bool = True, fixed_attention: float = 1.0):
     from egg_agent.policy.config import CAEConfig, ModelConfig, MTRNNConfig
 

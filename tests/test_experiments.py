@@ -3,28 +3,18 @@
 from __future__ import annotations
 
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
 
 from egg_agent.cli import conf_dir
-from egg_agent.config import register, validate
+from egg_agent.config import validate
 from egg_agent.errors import ConfigError
+from tests.helpers import compose_train
 
 EXPERIMENTS = sorted(p.stem for p in (conf_dir() / "experiment").glob("*.yaml"))
 
 
-def _compose(*overrides):
-    register()
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=["command=train", *overrides])
-    GlobalHydra.instance().clear()
-    return cfg
-
-
 @pytest.mark.parametrize("name", EXPERIMENTS)
 def test_experiment_composes_and_validates(name):
-    cfg = _compose(f"+experiment={name}")
+    cfg = compose_train(f"+experiment={name}")
     validate(cfg)
     assert cfg.name == name
 
@@ -33,7 +23,7 @@ def test_demo_experiments_use_a_consistent_start():
     from envs.expert import expert_config
 
     for name in ("quickstart", "paper_cpu"):
-        ex = expert_config(dict(_compose(f"+experiment={name}").collect.expert))
+        ex = expert_config(dict(compose_train(f"+experiment={name}").collect.expert))
         lo, hi = ex.approach_angle_deg
         assert hi - lo <= 30 and ex.rim_direction in (-1, 1) and ex.rim_circles[0] == ex.rim_circles[1]
         assert ex.stroke_pattern == "rose"  # the regular stroke pattern (the egg decides only when to finish)
@@ -48,15 +38,15 @@ def test_demo_experiments_use_a_consistent_start():
 ])
 def test_bad_expert_override_is_a_config_error(override, needle):
     with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
-        validate(_compose(override))
+        validate(compose_train(override))
 
 
 @pytest.mark.parametrize("base,ablation", [("paper", "no_attention"), ("paper_cpu", "no_attention_cpu")])
 def test_attention_ablation_differs_only_in_the_gate(base, ablation):
     from omegaconf import OmegaConf
 
-    a = OmegaConf.to_container(_compose(f"+experiment={base}"))
-    b = OmegaConf.to_container(_compose(f"+experiment={ablation}"))
+    a = OmegaConf.to_container(compose_train(f"+experiment={base}"))
+    b = OmegaConf.to_container(compose_train(f"+experiment={ablation}"))
     assert a["model"].pop("attention") is True and b["model"].pop("attention") is False
     assert (a.pop("name"), b.pop("name")) == (base, ablation)
     assert a == b  # same demos, sizes, feedback rates, epochs and evaluation
@@ -69,8 +59,8 @@ def test_constant_gate_ablation_differs_only_in_the_constant():
 
     from omegaconf import OmegaConf
 
-    a = OmegaConf.to_container(_compose("+experiment=no_attention_high_cpu"))
-    b = OmegaConf.to_container(_compose("+experiment=const_attention_high_cpu"))
+    a = OmegaConf.to_container(compose_train("+experiment=no_attention_high_cpu"))
+    b = OmegaConf.to_container(compose_train("+experiment=const_attention_high_cpu"))
     assert a["model"]["attention"] is False and b["model"]["attention"] is False
     assert a["model"].pop("fixed_attention") == 1.0
     c = b["model"].pop("fixed_attention")
@@ -86,8 +76,8 @@ def test_constant_gate_ablation_differs_only_in_the_constant():
 def test_feedback_ablation_differs_only_in_the_rates(base, ablation, feedback):
     from omegaconf import OmegaConf
 
-    a = OmegaConf.to_container(_compose(f"+experiment={base}"))
-    b = OmegaConf.to_container(_compose(f"+experiment={ablation}"))
+    a = OmegaConf.to_container(compose_train(f"+experiment={base}"))
+    b = OmegaConf.to_container(compose_train(f"+experiment={ablation}"))
     motor, others = feedback
     assert a["model"].pop("feedback") == {"motor": 0.8, "torque": 0.6, "tactile": 0.6, "image": 0.6}
     assert b["model"].pop("feedback") == {"motor": motor, "torque": others, "tactile": others, "image": others}
@@ -102,4 +92,4 @@ def test_feedback_ablation_differs_only_in_the_rates(base, ablation, feedback):
 ])
 def test_bad_command_noise_is_a_config_error(override, needle):
     with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
-        validate(_compose(override))
+        validate(compose_train(override))

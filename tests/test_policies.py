@@ -9,25 +9,13 @@ import math
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
-from egg_agent.cli import conf_dir
-from egg_agent.config import register, validate
+from egg_agent.config import validate
 from egg_agent.errors import ConfigError
 from egg_agent.policy.io import IO_KEY
-from tests.helpers import TINY_ENV
-
-
-def _compose(*overrides):
-    register()
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=["command=train", *overrides])
-    GlobalHydra.instance().clear()
-    return cfg
+from tests.helpers import TINY_ENV, compose_train
 
 
 def _tiny_policy(name: str, **kw):
@@ -48,13 +36,13 @@ def _layout():
 
 @pytest.mark.parametrize("name,policy", [("act_cpu", "act"), ("bc_rnn_cpu", "bc_rnn")])
 def test_policy_experiments_differ_from_paper_cpu_only_in_the_policy(name, policy):
-    a = OmegaConf.to_container(_compose("+experiment=paper_cpu"))
-    b = OmegaConf.to_container(_compose(f"+experiment={name}"))
+    a = OmegaConf.to_container(compose_train("+experiment=paper_cpu"))
+    b = OmegaConf.to_container(compose_train(f"+experiment={name}"))
     assert a["policy"]["name"] == "mtrnn" and b["policy"]["name"] == policy
     assert (a.pop("name"), b.pop("name")) == ("paper_cpu", name)
     a["policy"].pop("name"), b["policy"].pop("name")
     assert a == b
-    same = OmegaConf.to_container(_compose("+experiment=paper_cpu", f"policy={policy}"))
+    same = OmegaConf.to_container(compose_train("+experiment=paper_cpu", f"policy={policy}"))
     assert same["policy"]["name"] == policy
 
 
@@ -66,12 +54,12 @@ def test_policy_experiments_differ_from_paper_cpu_only_in_the_policy(name, polic
 ])
 def test_bad_policy_settings_are_config_errors(override, needle):
     with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
-        validate(_compose("policy=act", override))
+        validate(compose_train("policy=act", override))
 
 
 def test_feedback_rates_are_mtrnn_only():
     with pytest.raises(ConfigError, match=r"eval\.feedback: expected null with policy=bc_rnn"):
-        validate(_compose("policy=bc_rnn", "eval.feedback.image=0.8"))
+        validate(compose_train("policy=bc_rnn", "eval.feedback.image=0.8"))
 
 
 def test_bad_policy_value_is_one_line(cli):
@@ -162,7 +150,7 @@ def test_each_policy_learns_on_a_real_log_and_round_trips(policy, extra, paper_l
     from egg_agent.policy.model import load_policy_checkpoint
     from egg_agent.training.trainer import train
 
-    cfg = _compose("+experiment=smoke", f"policy={policy}", "train.log_every=1", "train.checkpoint_every=100",
+    cfg = compose_train("+experiment=smoke", f"policy={policy}", "train.log_every=1", "train.checkpoint_every=100",
                    f"data.paths=[{paper_logs / 'train_normal_4_1'}]", *extra)
     validate(cfg)
     summary = train(cfg, tmp_path)

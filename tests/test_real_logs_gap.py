@@ -16,17 +16,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
 
 from egg_agent.cli import conf_dir
-from egg_agent.config import register
 from egg_agent.data import DataConfig, EggDataset, dataset_from_config, validate_data_config
 from egg_agent.data.normalize import Normalizer
 from egg_agent.data.real_log import SENSOR_FILE, read_real_log
 from egg_agent.errors import ConfigError
 from tests.conftest import require_paper_logs
 from tests.fixtures.data_fixtures import write_log
+from tests.helpers import compose_train
 
 TACTILE, TORQUE, JOINT = ("observation", "tactile"), ("observation", "joint_torque"), ("observation", "joint_angle")
 
@@ -99,25 +97,16 @@ def test_out_of_range_setting_is_checked():
         dataset_from_config(DataConfig(eval_dirs=["/nonexistent"], out_of_range="clip"), "eval")
 
 
-def _compose(*overrides):
-    register()
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=["command=train", *overrides])
-    GlobalHydra.instance().clear()
-    return cfg
-
-
 def test_only_real_logs_clips():
     for p in sorted((conf_dir() / "experiment").glob("*.yaml")):
-        cfg = _compose(f"+experiment={p.stem}")
+        cfg = compose_train(f"+experiment={p.stem}")
         assert cfg.data.out_of_range == ("clip" if p.stem.startswith("real_logs") else "keep"), p.stem
         new_keys = (cfg.train.val_fraction, dict(cfg.train.input_noise_by_modality), cfg.train.weight_decay)
         assert new_keys == (0.0, {}, 0.0), p.stem  # off everywhere (real_logs_robust was chosen with them)
 
 
 def test_real_logs_robust_is_real_logs_with_the_chosen_recipe():
-    base, robust = _compose("+experiment=real_logs"), _compose("+experiment=real_logs_robust")
+    base, robust = compose_train("+experiment=real_logs"), compose_train("+experiment=real_logs_robust")
     assert dict(robust.model.feedback) == {"motor": 0.0, "torque": 0.0, "tactile": 0.0, "image": 0.0}
     assert (robust.model.mtrnn.tau_cf, robust.train.lr, robust.train.mtrnn_epochs) == (1.0, 0.001, 3000)
     assert dict(base.model.feedback) == {"motor": 0.8, "torque": 0.6, "tactile": 0.6, "image": 0.6}
@@ -135,7 +124,7 @@ def test_new_training_keys_are_checked():
                             ("train.val_every=0", "train.val_every"),
                             ("train.weight_decay=-1", "train.weight_decay")):
         with pytest.raises(ConfigError, match=rf"^{field}: expected"):
-            validate(_compose(override))
+            validate(compose_train(override))
 
 
 def _trainer(tmp_path, log, *overrides):
@@ -143,7 +132,7 @@ def _trainer(tmp_path, log, *overrides):
     from egg_agent.policy.model import build_model
     from egg_agent.training.trainer import Trainer, make_model_config, open_data, seed_everything
 
-    cfg = _compose(f"data.paths=[{log}]", f"data.cache_dir={tmp_path / 'cache'}", "train.progress=false",
+    cfg = compose_train(f"data.paths=[{log}]", f"data.cache_dir={tmp_path / 'cache'}", "train.progress=false",
                    "train.log_every=1", *overrides)
     run_dir = tmp_path / "run"
     gen = seed_everything(int(cfg.seed))
