@@ -220,16 +220,7 @@ def policy_config_from_dict(data: Any) -> PolicyConfig:
         return PolicyConfig()
     if isinstance(data, PolicyConfig):
         return validate_policy(data)
-    try:
-        from omegaconf import DictConfig, OmegaConf
-
-        if isinstance(data, DictConfig):
-            data = OmegaConf.to_container(data, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    if not isinstance(data, Mapping):
-        _fail("policy", "a mapping", type(data).__name__)
-    return validate_policy(_from_mapping(PolicyConfig, data, "policy"))
+    return validate_policy(_from_mapping(PolicyConfig, _plain_mapping(data, "policy"), "policy"))
 
 
 def _fail(key: str, expected: str, got: Any) -> None:
@@ -341,14 +332,19 @@ def model_config_from_dict(data: Any) -> ModelConfig:
         from dataclasses import asdict
 
         data = asdict(data)
-    else:
-        try:  # OmegaConf nodes -> plain containers
-            from omegaconf import DictConfig, OmegaConf
+    return validate(_from_mapping(ModelConfig, _plain_mapping(data, "model"), "model"))
 
-            if isinstance(data, DictConfig):
-                data = OmegaConf.to_container(data, resolve=True)
-        except ImportError:  # pragma: no cover
-            pass
+
+def _plain_mapping(data: Any, where: str) -> Mapping:
+    """``data`` as a plain mapping (an OmegaConf node resolved to containers); a one-line error naming
+    ``where`` if it is not one."""
+    try:
+        from omegaconf import DictConfig, OmegaConf
+
+        if isinstance(data, DictConfig):
+            data = OmegaConf.to_container(data, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
     if not isinstance(data, Mapping):
-        _fail("model", "a mapping", type(data).__name__)
-    return validate(_from_mapping(ModelConfig, data, "model"))
+        _fail(where, "a mapping", type(data).__name__)
+    return data
