@@ -106,19 +106,8 @@ def _child(args: dict) -> dict:
         for i in range(int(args["warmup"]) + int(args["policy_steps"])):
             s = td.clone(recurse=False)
             s["is_init"] = torch.tensor([i == 0])
-            for k, v in state.items():
-                s[k] = v
-            t0 = time.perf_counter()
-            out = policy(s)
-            dt = time.perf_counter() - t0
-            state = _carry_state(out, keys)
-            n = out.select(IO_KEY, "is_init").clone()
-            for k, v in nstate.items():
-                n[k] = v
-            t0 = time.perf_counter()
-            nout = actor(n)
-            dn = time.perf_counter() - t0
-            nstate = _carry_state(nout, keys)
+            out, dt, state = _timed_step(policy, s, state, keys)
+            nout, dn, nstate = _timed_step(actor, out.select(IO_KEY, "is_init").clone(), nstate, keys)
             if i >= int(args["warmup"]):
                 step_s.append(dt)
                 net_s.append(dn)
@@ -129,6 +118,16 @@ def _child(args: dict) -> dict:
             "policy_step_ms": _quantiles_ms(step_s), "net_step_ms": _quantiles_ms(net_s),
             "data": {"episodes": int(args["episodes"]), "steps": int(args["steps"]), "io_dim": D},
             "threads": torch.get_num_threads()}
+
+
+def _timed_step(module, td, state: dict, keys):
+    """One step of ``module`` on ``td`` with the recurrent ``state`` carried in: ``(out, seconds, next state)``."""
+    for k, v in state.items():
+        td[k] = v
+    t0 = time.perf_counter()
+    out = module(td)
+    dt = time.perf_counter() - t0
+    return out, dt, _carry_state(out, keys)
 
 
 def bench_by_policy(model: dict, policy: dict, policies=POLICIES, episodes: int = 32, steps: int = 300,
