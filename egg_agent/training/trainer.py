@@ -202,10 +202,19 @@ class Trainer:
         info = self.ds.modality_info
         return [IMAGE_VIEWS[m] for m in self.model_cfg.modalities if m in IMAGE_VIEWS and info[m].get("images")]
 
-    def frames(self, view: str) -> torch.Tensor:
+    def frames(self, view: str, datasets: list[EggDataset] | None = None) -> torch.Tensor:
+        """Every frame of ``view`` in ``datasets`` (default: the training data), episodes one after another."""
         key = ("observation", "image", view)
-        return torch.cat([self.ds.load_episode(i, with_features=False).get(key).contiguous()
-                          for i in range(len(self.ds))])
+        return torch.cat([d.load_episode(i, with_features=False).get(key).contiguous()
+                          for d in (datasets or [self.ds]) for i in range(len(d))])
+
+    def cae_epoch(self, cae, opt, X: torch.Tensor, n: int) -> float:
+        """One CAE epoch (Eq. 1) on a fresh random ``n`` of the frames ``X``; the mean loss."""
+        perm = torch.randperm(X.shape[0], generator=self.gen)[:n]
+        total = 0.0
+        for i, j in cae_batches(perm.shape[0], self.cfg.train.cae_batch_size):
+            total += cae_train_step(cae, opt, X[perm[i:j]]) * (j - i)
+        return total / perm.shape[0]
 
     def stage_cae(self) -> None:
         t = self.cfg.train
@@ -229,14 +238,8 @@ class Trainer:
         bar = progress(t.cae_epochs - start, "cae", t.progress)
         for epoch in range(start, t.cae_epochs):
             metrics = {}
-            for v in views:
-                cae, X = self.model.caes[v].train(), frames[v]
-                perm = torch.randperm(X.shape[0], generator=self.gen)
-                perm = perm[:per_epoch[v]]  # this epoch's 1/k of the frames
-                total = 0.0
-                for i, j in cae_batches(perm.shape[0], t.cae_batch_size):
-                    total += cae_train_step(cae, opts[v], X[perm[i:j]]) * (j - i)
-                metrics[v] = total / perm.shape[0]
+            for v in views:  # this epoch's 1/k of the frames
+                metrics[v] = self.cae_epoch(self.model.caes[v].train(), opts[v], frames[v], per_epoch[v])
             self.epochs["cae"] = epoch + 1
             if (epoch + 1) % log_every == 0 or epoch + 1 == t.cae_epochs:
                 self.log("cae", epoch + 1, metrics)
@@ -569,20 +572,15 @@ class Trainer:
         torch.set_num_threads(int(t.cae_threads) or (os.cpu_count() or default_threads))
         try:
             for v in self.image_views():
-                key = ("observation", "image", v)
-                X = torch.cat([d.load_episode(i, with_features=False).get(key).contiguous()
-                               for d in datasets for i in range(len(d))])
+                X = self.frames(v, datasets)
                 cae = self.model.caes[v].train()
                 opt = cae_optimizer(cae.parameters(), t.cae_lr)
-                per_epoch = -(-X.shape[0] // t.cae_frame_stride)
                 for epoch in range(epochs):
-                    perm = torch.randperm(X.shape[0], generator=self.gen)[:per_epoch]
-                    total = sum(cae_train_step(cae, opt, X[perm[i:j]]) * (j - i)
-                                for i, j in cae_batches(perm.shape[0], t.cae_batch_size))
-                    self.log(f"dagger_cae_{round_k}", epoch + 1, {v: total / perm.shape[0]})
+                    loss = self.cae_epoch(cae, opt, X, -(-X.shape[0] // t.cae_frame_stride))
+                    self.log(f"dagger_cae_{round_k}", epoch + 1, {v: loss})
                 cae.eval()
                 last = self.history.setdefault("dagger_rounds", {}).setdefault("cae_loss", [])
-                last[round_k:] = [{**(last[round_k] if round_k < len(last) else {}), v: total / perm.shape[0]}]
+                last[round_k:] = [{**(last[round_k] if round_k < len(last) else {}), v: loss}]
         finally:
             torch.set_num_threads(default_threads)
 
