@@ -279,8 +279,7 @@ def cae_frames_per_s(image_size: int = 128, batch: int = 32, steps: int = 4, rou
             rates["frames_per_s"].append(one_round(*ours))
             rates["frames_per_s_loop_adam"].append(one_round(*loop))
         out.update({k: max(v) for k, v in rates.items()})
-    out["optimizer"] = "adam fused" if cae_optimizer([torch.nn.Parameter(torch.zeros(1))], 1e-3).defaults.get("fused") \
-        else "adam"
+    out["optimizer"] = "adam fused" if ours[1].defaults.get("fused") else "adam"
     out["speedup"] = out["frames_per_s"] / out["frames_per_s_loop_adam"]
     return out
 
