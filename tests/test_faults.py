@@ -261,10 +261,9 @@ def test_faulted_evaluation_is_its_own_column_of_the_robustness_table(tmp_path):
     """A faulted evaluation of a train run's checkpoint is not taken as that run's evaluation; the
     robustness table puts it under its fault label beside the run's no-fault one, seeds averaged."""
     from egg_agent.analysis.report import aggregate, evaluations_for, robustness, robustness_markdown
-    from tests.helpers import tiny_checkpoint
-    from tests.test_experiments import _compose
+    from tests.helpers import compose_train, tiny_checkpoint
 
-    cfg = _compose("report.evaluate=false")
+    cfg = compose_train("report.evaluate=false")
     runs, label = [], "torque:zero@0"
     for seed, (rate, raw, frate, fraw) in enumerate([(0.5, 2.0, 0.25, 4.0), (1.0, 0.0, 0.75, 1.0)]):
         train_dir = tmp_path / f"train{seed}"

@@ -75,8 +75,7 @@ def test_feedback_override_evaluation_is_its_own_row(tmp_path):
     under its own label; the train run is matched only to a plain evaluation of its checkpoint (with
     ``report.evaluate=false`` and none on disk, the train run is left out)."""
     from egg_agent.analysis.report import evaluations_for
-    from tests.helpers import tiny_checkpoint
-    from tests.test_experiments import _compose
+    from tests.helpers import compose_train, tiny_checkpoint
 
     train_dir = tmp_path / "train"
     ck = tiny_checkpoint(train_dir / "checkpoints" / "final.pt", name="tiny")
@@ -84,7 +83,7 @@ def test_feedback_override_evaluation_is_its_own_row(tmp_path):
             "feedback_override": {"image": 0.8}}
     plain = {"checkpoint": str(ck), "experiment": "tiny", "train_seed": 0, "feedback_override": {}}
     train = {"command": "train", "dir": train_dir, "name": "tiny", "seed": 0, "summary": {}}
-    cfg = _compose("report.evaluate=false")
+    cfg = compose_train("report.evaluate=false")
     ev_over = {"command": "evaluate", "dir": tmp_path / "ev_over", "name": "x", "seed": 0, "summary": over}
     ev_plain = {"command": "evaluate", "dir": tmp_path / "ev_plain", "name": "x", "seed": 0, "summary": plain}
     items = evaluations_for(cfg, [train, ev_over], tmp_path)
@@ -98,12 +97,11 @@ def test_report_skips_a_train_run_without_an_mtrnn(tmp_path, capsys):
     """A CAE-only train run (``train.stages=[cae,features]``, the run ablations take ``train.cae_from``
     from) is skipped with a note, not evaluated, even with ``report.evaluate=true``."""
     from egg_agent.analysis.report import evaluations_for
-    from tests.helpers import tiny_checkpoint
-    from tests.test_experiments import _compose
+    from tests.helpers import compose_train, tiny_checkpoint
 
     cae_dir = tmp_path / "cae"
     tiny_checkpoint(cae_dir / "checkpoints" / "final.pt", done_stages=("cae", "features"))
     cae_run = {"command": "train", "dir": cae_dir, "name": "tiny", "seed": 0, "summary": {"stages": ["cae", "features"]}}
-    assert evaluations_for(_compose("report.evaluate=true"), [cae_run], tmp_path) == []
+    assert evaluations_for(compose_train("report.evaluate=true"), [cae_run], tmp_path) == []
     assert "trains no MTRNN" in capsys.readouterr().err
     assert not list(cae_dir.glob("evaluation-*"))

@@ -11,7 +11,7 @@ from egg_agent.policy.io import io_layout  # noqa: E402
 from egg_agent.policy.model import build_model  # noqa: E402
 from egg_agent.training.trainer import Trainer, make_model_config  # noqa: E402
 from tests.fixtures.data_fixtures import make_episode  # noqa: E402
-from tests.test_experiments import _compose  # noqa: E402
+from tests.helpers import compose_train  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,7 @@ def ds(tmp_path_factory):
 
 
 def _sequences(ds, tmp_path, target):
-    cfg = _compose("+experiment=smoke", f"train.motor_target={target}")
+    cfg = compose_train("+experiment=smoke", f"train.motor_target={target}")
     model_cfg = make_model_config(cfg, ds)
     norm = ds.fit_normalizer(cfg.data.norm)
     trainer = Trainer(cfg, tmp_path, ds, build_model(model_cfg), model_cfg, norm, torch.Generator(), None)
