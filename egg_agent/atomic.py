@@ -48,3 +48,8 @@ def torch_save(obj, path) -> None:
 
     with atomic_path(path) as tmp:
         torch.save(obj, tmp)
+
+
+def copy_file(src, path) -> None:
+    with atomic_path(path) as tmp:
+        shutil.copyfile(src, tmp)

@@ -86,6 +86,17 @@ def test_train_dagger_round_stores_expert_labels_and_retrains(cli, tmp_path):
     assert meta["dagger"]["beta"] == 0.0
     ck = torch.load(r.run_dir / "checkpoints" / "final.pt", weights_only=True)
     assert "dagger" in ck["done_stages"]
+    # checkpoints/round_<k>.pt: the policy that rolled out round k (round 0: the MTRNN stage's)
+    rounds = [torch.load(r.run_dir / "checkpoints" / f"round_{k}.pt", weights_only=True) for k in range(2)]
+    assert [c["epoch"] for c in rounds] == [0, 2] and all(c["done_stages"] == ["cae", "features", "mtrnn"] for c in rounds)
+    w = "mtrnn.cell.cf_cf.weight"  # the fast context's recurrent weights (Eq. 2)
+    assert not torch.equal(rounds[0]["model"][w], rounds[1]["model"][w])
+    assert not torch.equal(rounds[1]["model"][w], ck["model"][w])
+    ev = cli("evaluate", f"eval.checkpoint={r.run_dir / 'checkpoints' / 'round_1.pt'}", "env=fast", "env.image_size=32",
+             "env.time_limit_steps=20", "eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=1",
+             "eval.figures=false", "eval.progress=false")
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    assert ev.summary["experiment"].endswith("@dagger_round(1)")  # a rung of its own in a report
     # the demos' cached features are the final CAE's encoding of their frames
     from egg_agent.policy.cae import CAE
     from egg_agent.policy.config import model_config_from_dict

@@ -347,6 +347,9 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
             tconf = ckpt_io.config_of(ck)
             experiment, train_seed = tconf.get("name", experiment), tconf.get("seed")
             policy_name = policy_name_of(tconf)
+            if ck.get("stage") == "dagger" and "dagger" not in list(ck.get("done_stages", [])):
+                # a policy before DAgger's last round (checkpoints/round_<k>.pt): a rung of its own
+                experiment = f"{experiment}@dagger_round({int(ck['epoch']) // int(tconf['train']['dagger']['epochs'])})"
         except (KeyError, TypeError, ValueError, AttributeError):
             pass
         kind = str(getattr(model_cfg, "attention_kind", "paper")) if attention else None

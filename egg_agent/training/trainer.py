@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
+from egg_agent import atomic
 from egg_agent.config import to_container
 from egg_agent.data import EggDataset, dataset_from_config
 from egg_agent.data.normalize import Normalizer
@@ -188,6 +189,12 @@ class Trainer:
             config=self.config_json, history=json.dumps(self.history), epochs=json.dumps(self.epochs),
             **({"val_best": self.val_best} if self.val_best is not None else {}),
         )
+
+    def keep_copy(self, path: Path, name: str) -> Path:
+        """An atomic copy of the checkpoint ``path`` as ``checkpoints/<name>`` (``best.pt``, ``round_<k>.pt``)."""
+        out = self.run_dir / "checkpoints" / name
+        atomic.copy_file(path, out)
+        return out
 
     def log(self, stage: str, epoch: int, metrics: dict) -> None:
         h = self.history.setdefault(stage, {})
@@ -445,8 +452,6 @@ class Trainer:
     def select_checkpoint(self, stage: str, epoch: int, opt) -> None:
         """``train.select``: the current policy closed loop on the validation seeds; the best so far is
         ``checkpoints/best.pt``. The curve (success and egg-state means per check) goes to the history."""
-        import shutil
-
         from egg_agent.policy.registry import state_sizes_of
         from egg_agent.rollout.episodes import VALIDATION_BASE, make_schedule
         from egg_agent.rollout.evaluate import EGG_STATE_FIELDS, egg_state_means, env_config_for, run_episodes
@@ -472,8 +477,7 @@ class Trainer:
         if not best or (rate, -bad) > (best["success_rate"][-1], -best["bad_particles"][-1]):
             for k in ("epoch", "success_rate", "bad_particles"):
                 best[k] = [curve[k][-1]]
-            shutil.copyfile(path, self.run_dir / "checkpoints" / ".best.pt.tmp")
-            (self.run_dir / "checkpoints" / ".best.pt.tmp").replace(self.run_dir / "checkpoints" / "best.pt")
+            self.keep_copy(path, "best.pt")
         note(f"select: {stage} epoch {epoch}: validation success {rate:.0%} (bad particles {bad:.1f}); "
              f"best {best['success_rate'][-1]:.0%} at epoch {best['epoch'][-1]:.0f}")
 
@@ -528,6 +532,8 @@ class Trainer:
             if k >= start_round:  # the rollouts of this round (resumable: episodes on disk are kept)
                 policy_ckpt = self.save("dagger", k * int(dg.epochs) + (epoch0 if k == start_round else 0),
                                         {"mtrnn": opt.state_dict()})
+                if k > start_round or epoch0 == 0:  # the policy that rolls out round k, for the ladder's rows
+                    self.keep_copy(policy_ckpt, f"round_{k}.pt")
                 summ = dagger_rollouts(str(policy_ckpt), folder, ingredients=list(self.cfg.collect.ingredients),
                                        heats=[float(h) for h in self.cfg.collect.heats], trials=int(dg.trials),
                                        seed_set=100 * int(self.cfg.seed) + k, beta=beta, env_cfg=env_cfg,
