@@ -58,6 +58,8 @@ class EggTask(base.Task):
         self.step_count = 0
         self.left_home = False
         self.home_count = 0
+        #: the closest the arm came to the home pose after leaving it (largest joint deviation, rad)
+        self.home_gap = float("inf")
         self.terminated = False
         self.truncated = False
         self.end_reason = None
@@ -169,6 +171,8 @@ class EggTask(base.Task):
         dev = np.abs(q - self.home_qpos).max()
         if dev > cfg.home_leave_rad:
             self.left_home = True
+        if self.left_home and self.step_count >= cfg.min_steps_before_home_end:
+            self.home_gap = min(self.home_gap, float(dev))
         at_home = dev < cfg.home_tolerance_rad and self.left_home and self.step_count >= cfg.min_steps_before_home_end
         self.home_count = self.home_count + 1 if at_home else 0
         if physics.monitor.safety_stop:
@@ -332,6 +336,9 @@ class EggTask(base.Task):
             "mean_doneness": float(physics.egg.doneness[physics.is_egg].mean()),
             "peak_torque": [round(float(x), 3) for x in physics.monitor.peak_torque],
             "nonfinite_actions": int(self.nonfinite_actions),
+            # how near the way home came (an exit that stalls just short of home_tolerance_rad shows here);
+            # None: the arm never left home
+            "home_gap_rad": round(self.home_gap, 4) if self.left_home else None,
         }
 
     def get_observation(self, physics: EggPhysics):

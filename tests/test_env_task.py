@@ -295,6 +295,29 @@ def test_return_home_ends_episode_with_outcome():
     assert out["success"] is False and "raw" in out["reasons"]  # stopped long before the egg cooked
     assert out["steps"] < 80 and out["ingredient"] == "plain" and out["heat"] == 190.0
     assert td["success"].item() is False
+    assert 0 <= out["home_gap_rad"] < env.config.home_tolerance_rad  # it did come home
+
+
+def test_home_gap_is_how_near_home_the_arm_came_after_leaving():
+    env = make_egg_env(seed=0, time_limit_steps=30, **SMALL)
+    td = env.reset()
+    for _ in range(30):  # hold the home pose: it never leaves
+        td = _hold(env, td, 1)
+        if td["done"].item():
+            break
+    assert env.last_outcome["home_gap_rad"] is None
+    env = make_egg_env(seed=0, time_limit_steps=40, **SMALL)
+    td = env.reset()
+    home = torch.tensor(env.home_qpos, dtype=torch.float32)
+    away = home.clone()
+    away[5] -= 0.4  # wrist pitch out, then back to 0.15 rad short of home: a stalled exit
+    near = home.clone()
+    near[5] -= 0.15
+    for k in range(40):
+        td["action"] = away if k < 15 else near
+        td = env.step(td)["next"]
+    assert "timeout" in env.last_outcome["reasons"]
+    assert abs(env.last_outcome["home_gap_rad"] - 0.15) < 0.03
 
 
 def test_time_limit_truncates():

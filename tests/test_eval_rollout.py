@@ -49,6 +49,14 @@ def test_evaluate_cli_end_to_end(cli, ckpts):
     assert s["egg"]["mean_doneness"] == pytest.approx(np.mean([x["mean_doneness"] for x in recs]), abs=1e-3)
     assert s["egg"]["raw"] == pytest.approx(np.mean([x["raw"] for x in recs]), abs=1e-3)
     assert sum(s["egg"]["ends"].values()) == len(recs)
+    # how near home the arm came after leaving it: per episode (the sim's outcome), and its mean over the
+    # episodes that did not end at home
+    from envs.config import EnvConfig
+
+    not_home = [x["home_gap_rad"] for x in recs if x["end"] != "home" and x["home_gap_rad"] is not None]
+    assert all(x["home_gap_rad"] is None or x["home_gap_rad"] >= 0 for x in recs)
+    assert all(x["home_gap_rad"] < EnvConfig.home_tolerance_rad for x in recs if x["end"] == "home")
+    assert s["egg"]["home_gap_rad_not_home"] == (pytest.approx(np.mean(not_home), abs=1e-3) if not_home else None)
     table = json.loads((run_dir / "table.json").read_text())
     total = table["rows"][-1]["cells"]["total"]
     assert (total["success"], total["trials"]) == (sum(x["success"] for x in recs), 8)

@@ -114,6 +114,9 @@ def results_table(results_dir: Path) -> str:
             for k, v in ((s.get("egg") or {}).get("ends") or {}).items():
                 ends[k] = ends.get(k, 0) + int(v)
         how = ", ".join(f"{v} {k}" for k, v in sorted(ends.items(), key=lambda kv: (-kv[1], kv[0])))
+        gaps = [float(g) for s in ss if (g := (s.get("egg") or {}).get("home_gap_rad_not_home")) is not None]
+        if gaps:  # how near home the episodes that did not end there came (a stalled exit: just over 0.08)
+            how += f"; not home: {sum(gaps) / len(gaps):.2f} rad from home at the nearest"
         seeds = sorted({int(x) for s in ss for x in (s.get("test_seeds") or [])})
         seed_txt = f"{seeds[0]:,}–{seeds[-1]:,}" if seeds else ""
         exp = ss[0].get("experiment") or ss[0].get("name", "")

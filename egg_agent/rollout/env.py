@@ -115,7 +115,8 @@ class ScheduledEggEnv(EnvBase):
             raw=Unbounded(shape=(1,), dtype=torch.int64), burnt=Unbounded(shape=(1,), dtype=torch.int64),
             pushed_out=Unbounded(shape=(1,), dtype=torch.int64), steps=Unbounded(shape=(1,), dtype=torch.int64),
             mean_doneness=Unbounded(shape=(1,), dtype=torch.float32),
-            nonfinite_actions=Unbounded(shape=(1,), dtype=torch.int64), shape=())
+            nonfinite_actions=Unbounded(shape=(1,), dtype=torch.int64),
+            home_gap_rad=Unbounded(shape=(1,), dtype=torch.float32), shape=())
         self.inner = proto
         self.observation_spec = obs
         self.action_spec = proto.action_spec.clone()

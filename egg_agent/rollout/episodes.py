@@ -144,6 +144,8 @@ def encode_outcome(outcome: dict | None) -> dict[str, torch.Tensor]:
         out[k] = torch.tensor([int(o.get(k, 0))], dtype=torch.int64)
     for k in OUTCOME_FLOATS:
         out[k] = torch.tensor([float(o.get(k, 0.0))], dtype=torch.float32)
+    gap = o.get("home_gap_rad")
+    out["home_gap_rad"] = torch.tensor([-1.0 if gap is None else float(gap)], dtype=torch.float32)  # -1: never left
     return out
 
 
@@ -151,6 +153,7 @@ def decode_outcome(o: TensorDictBase) -> dict:
     """The outcome dict of an episode from the ``"outcome"`` entry of its final step."""
     reasons = [r for r, b in zip(REASONS, o.get("reasons").reshape(-1).tolist()) if b]
     end = int(o.get("end").item())
+    gap = float(o.get("home_gap_rad").item())
     return {
         "success": bool(o.get("success").item()) and not reasons,
         "reasons": reasons,
@@ -162,6 +165,7 @@ def decode_outcome(o: TensorDictBase) -> dict:
         "steps": int(o.get("steps").item()),
         "mean_doneness": round(float(o.get("mean_doneness").item()), 4),
         "sim_nonfinite_actions": int(o.get("nonfinite_actions").item()),
+        "home_gap_rad": None if gap < 0 else round(gap, 4),
     }
 
 

@@ -305,6 +305,10 @@ def egg_state_means(records: list[dict]) -> dict:
     for k in EGG_STATE_FIELDS:
         vals = [float(r[k]) for r in records if r.get(k) is not None]
         out[k] = round(sum(vals) / len(vals), 3) if vals else None
+    # the episodes that did not end at home: how near home they came after leaving it (a stalled exit is
+    # a small gap; a policy that never turned for home, a large one)
+    gaps = [float(r["home_gap_rad"]) for r in records if r.get("end") != "home" and r.get("home_gap_rad") is not None]
+    out["home_gap_rad_not_home"] = round(sum(gaps) / len(gaps), 3) if gaps else None
     ends: dict = {}
     for r in records:
         ends[str(r.get("end"))] = ends.get(str(r.get("end")), 0) + 1
