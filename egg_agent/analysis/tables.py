@@ -9,21 +9,13 @@ from __future__ import annotations
 
 from collections import Counter, OrderedDict
 
-from egg_agent.rollout.episodes import condition_label as condition_name
+from egg_agent.rollout.episodes import condition_label as condition_name, tally_by_condition
 
 
 def by_condition(records: list[dict]) -> OrderedDict:
     """``{"<ingredient>@<heat>": {"success", "trials", "failures": {reason: n}}}`` in record order."""
-    out: OrderedDict = OrderedDict()
-    for r in records:
-        c = out.setdefault(condition_name(r["ingredient"], r["heat"]), {"success": 0, "trials": 0, "failures": {}})
-        c["trials"] += 1
-        if r["success"]:
-            c["success"] += 1
-        else:
-            for reason in r.get("reasons") or ["unknown"]:
-                c["failures"][reason] = c["failures"].get(reason, 0) + 1
-    return out
+    return OrderedDict(tally_by_condition((r["ingredient"], r["heat"], r["success"], r.get("reasons"))
+                                          for r in records))
 
 
 def _reasons(counter: dict) -> str:

@@ -169,19 +169,27 @@ def decode_outcome(o: TensorDictBase) -> dict:
     }
 
 
+def tally_by_condition(rows) -> dict:
+    """``{"plain@190": {"success", "trials", "failures": {reason: n}}}`` in first-seen order from
+    ``(ingredient, heat, success, reasons)`` rows; a failed episode without a reason counts as "unknown"."""
+    by: dict = {}
+    for ingredient, heat, success, reasons in rows:
+        c = by.setdefault(condition_label(ingredient, heat), {"success": 0, "trials": 0, "failures": {}})
+        c["trials"] += 1
+        if success:
+            c["success"] += 1
+        else:
+            for r in reasons or ["unknown"]:
+                c["failures"][r] = c["failures"].get(r, 0) + 1
+    return by
+
+
 def summarize_outcomes(entries) -> dict:
     """``{"episodes", "success_rate", "by_condition": {"plain@190": {"success", "trials", "failures"}}}``
     from episode entries (each with ingredient, heat, outcome)."""
-    by: dict = {}
-    n = ok = 0
-    for e in entries:
-        out = e.get("outcome") or {}
-        c = by.setdefault(condition_label(e["ingredient"], e["heat"]), {"success": 0, "trials": 0, "failures": {}})
-        c["trials"] += 1
-        n += 1
-        if out.get("success"):
-            c["success"] += 1
-            ok += 1
-        for r in out.get("reasons", []):
-            c["failures"][r] = c["failures"].get(r, 0) + 1
+    entries = list(entries)
+    outs = [e.get("outcome") or {} for e in entries]
+    by = tally_by_condition((e["ingredient"], e["heat"], bool(o.get("success")), o.get("reasons", []))
+                            for e, o in zip(entries, outs))
+    n, ok = len(entries), sum(bool(o.get("success")) for o in outs)
     return {"episodes": n, "success_rate": (ok / n) if n else 0.0, "by_condition": dict(sorted(by.items()))}
