@@ -282,7 +282,12 @@ class Trainer:
             raise DataError(f"{ds.root}: train.motor_target=action needs the 'action' of every step (the data have "
                             "none: use train.motor_target=joint_angle)")
         td, mask = ds.padded_episodes(keys=keys + (["action"] if by_action else []))
-        io = make_io_module(self.model_cfg, self.norm, self.model, image_input="feature")
+        # data.out_of_range=clip: sensor values outside the training range (the demos' min-max) are clamped
+        # to it, as the deployed policy reads them: DAgger rounds hold the policy's own states, with torque
+        # and touch up to ~80x the demos' range (the blade pressed into the wall), whose tanh outputs
+        # (Eq. 9) cannot reach them and whose errors would swamp Eq. 11
+        io = make_io_module(self.model_cfg, self.norm, self.model, image_input="feature",
+                            clip=str(self.cfg.data.out_of_range) == "clip")
         with torch.no_grad():
             T = io(td.clone()).get(IO_KEY).contiguous()
             target = T
