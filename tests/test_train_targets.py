@@ -49,3 +49,24 @@ def test_motor_target_is_the_command(ds, tmp_path):
 def test_motor_target_joint_angle_is_eq11_literally(ds, tmp_path):
     (T, target, _), _, _ = _sequences(ds, tmp_path, "joint_angle")
     assert torch.equal(target, T)
+
+
+@pytest.mark.parametrize("mode", ["keep", "clip"])
+def test_out_of_range_clip_clamps_the_training_sequences(ds, tmp_path, mode):
+    """data.out_of_range=clip: sequences normalised with another set's ranges (a DAgger round's, read with
+    the demos') are clamped to the target interval, inputs and motor targets alike; keep leaves them."""
+    from egg_agent.data.normalize import DEFAULT_RANGES, Normalizer
+
+    cfg = compose_train("+experiment=smoke", f"data.out_of_range={mode}")
+    model_cfg = make_model_config(cfg, ds)
+    ep = ds.load_episode(1)  # the "demos": episode 1's min-max; episode 0 then lies partly outside
+    keys = {"motor": ("observation", "joint_angle"), "torque": ("observation", "joint_torque"),
+            "tactile": ("observation", "tactile")}
+    norm = Normalizer({m: (ep[k].amin(0), ep[k].amax(0)) for m, k in keys.items()}, DEFAULT_RANGES)
+    trainer = Trainer(cfg, tmp_path, ds, build_model(model_cfg), model_cfg, norm, torch.Generator(), None)
+    T, target, mask = trainer.io_sequences(ds)
+    bound = {m: max(abs(x) for x in DEFAULT_RANGES[m]) for m in keys}
+    for m, a, b in io_layout(model_cfg):
+        if m in keys:
+            worst = max(float(T[0, :9, a:b].abs().max()), float(target[0, 1:9, a:b].abs().max()))
+            assert (worst <= bound[m] + 1e-6) == (mode == "clip"), (m, worst)
