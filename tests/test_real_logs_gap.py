@@ -97,10 +97,12 @@ def test_out_of_range_setting_is_checked():
         dataset_from_config(DataConfig(eval_dirs=["/nonexistent"], out_of_range="clip"), "eval")
 
 
-def test_only_real_logs_clips():
+def test_only_real_logs_and_dagger_cpu_clip():
+    """The real logs (their held-out log) and dagger_cpu (its rounds) clip; the paper's recipes keep."""
     for p in sorted((conf_dir() / "experiment").glob("*.yaml")):
         cfg = compose_train(f"+experiment={p.stem}")
-        assert cfg.data.out_of_range == ("clip" if p.stem.startswith("real_logs") else "keep"), p.stem
+        clips = p.stem.startswith("real_logs") or p.stem == "dagger_cpu"
+        assert cfg.data.out_of_range == ("clip" if clips else "keep"), p.stem
         new_keys = (cfg.train.val_fraction, dict(cfg.train.input_noise_by_modality), cfg.train.weight_decay)
         assert new_keys == (0.0, {}, 0.0), p.stem  # off everywhere (real_logs_robust was chosen with them)
 
