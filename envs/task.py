@@ -171,9 +171,10 @@ class EggTask(base.Task):
         dev = np.abs(q - self.home_qpos).max()
         if dev > cfg.home_leave_rad:
             self.left_home = True
-        if self.left_home and self.step_count >= cfg.min_steps_before_home_end:
+        may_end = self.left_home and self.step_count >= cfg.min_steps_before_home_end  # home can end it now
+        if may_end:
             self.home_gap = min(self.home_gap, float(dev))
-        at_home = dev < cfg.home_tolerance_rad and self.left_home and self.step_count >= cfg.min_steps_before_home_end
+        at_home = may_end and dev < cfg.home_tolerance_rad
         self.home_count = self.home_count + 1 if at_home else 0
         if physics.monitor.safety_stop:
             self._end("torque-limit", physics)
