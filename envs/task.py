@@ -338,8 +338,8 @@ class EggTask(base.Task):
             "peak_torque": [round(float(x), 3) for x in physics.monitor.peak_torque],
             "nonfinite_actions": int(self.nonfinite_actions),
             # how near the way home came (an exit that stalls just short of home_tolerance_rad shows here);
-            # None: the arm never left home
-            "home_gap_rad": round(self.home_gap, 4) if self.left_home else None,
+            # None: the arm never left home, or the episode ended before min_steps_before_home_end
+            "home_gap_rad": round(self.home_gap, 4) if np.isfinite(self.home_gap) else None,
         }
 
     def get_observation(self, physics: EggPhysics):
