@@ -133,3 +133,47 @@ def test_rollout_checkpoint_selection_keeps_the_best_and_evaluate_uses_it(cli, t
                 "env.time_limit_steps=30", "eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=1",
                 "eval.figures=false", "eval.progress=false")
     assert final.returncode == 0 and final.summary["checkpoint"].endswith("final.pt")
+
+
+def _leave_for_home_rollout(sync_exit: bool, leave: int = 70, steps: int = 120):
+    """A "policy" episode (egg at 190 degC) that executes the expert's labels until ``leave``, then lifts the arm out of
+    the pan to 0.15 rad short of home (the wrist pitch) and stays there, as ``dagger_cpu``'s stalled exits
+    did; the time limit's give-up point (``give_up_steps`` before it) comes while it waits. Returns the
+    labels' and the arm's largest joint deviations from home per step."""
+    cfg = dict(n_particles=40, cook_speed=2.0, time_limit_steps=steps, image_size=32, heat_transfer_jitter=0.0)
+    expert = dict(stroke_pattern="rose", approach_angle_deg=[-130, -105], rim_direction=1, rim_circles=[1, 1],
+                  sync_exit=sync_exit)
+    env = make_rollout_env([EpisodeSpec(0, "plain", 190.0, 0, DAGGER_BASE, "policy")], cfg, expert_cfg=expert,
+                           label_expert=True, beta=0.0)
+    td = env.reset()
+    home = np.asarray(env.base_env.inner.physics.cfg.home_qpos, float)
+    target = home + np.eye(7)[5] * -0.15
+    label_gap, arm_gap = [], []
+    for t in range(steps):
+        label = td.get(("actor", "action")).numpy().astype(float)
+        q = td.get(("observation", "joint_angle")).numpy().astype(float)
+        label_gap.append(np.abs(label - home).max())
+        arm_gap.append(np.abs(q - home).max())
+        d = target - q
+        cmd = label if t < leave else q + d * min(1.0, 0.09 / max(np.abs(d).max(), 1e-9))
+        td.set("action", torch.as_tensor(cmd, dtype=torch.float32))
+        td = env.step(td)
+        if bool(td.get(("next", "done"))):
+            break
+        td = td.get("next")
+    env.close()
+    return np.array(label_gap), np.array(arm_gap)
+
+
+def test_relabeller_sends_a_lifted_arm_home_once_it_is_time():
+    steps = 120
+    give_up = steps - 30  # ExpertConfig.give_up_steps before the time limit
+    label, arm = _leave_for_home_rollout(sync_exit=True, steps=steps)
+    assert np.all(np.abs(arm[85:] - 0.15) < 0.01)  # the "policy" waits out there
+    assert np.all(label[80:give_up - 2] > arm[80:give_up - 2] + 0.05)  # before give-up: back in to the stroke
+    assert np.all(label[give_up + 2:] < 0.08)  # then: home, from where the arm is
+    # off (the first dagger_cpu runs): the expert only decides the exit at the rose centre, so the waiting
+    # arm is labelled "back into the pan" to the end, beside the demos' "home" at the same pose
+    label_off, arm_off = _leave_for_home_rollout(sync_exit=False, steps=steps)
+    np.testing.assert_allclose(arm_off[:give_up], arm[:give_up], atol=1e-6)
+    assert np.all(label_off[give_up + 2:] > arm_off[give_up + 2:] + 0.05)

@@ -321,7 +321,7 @@ def test_home_gap_is_how_near_home_the_arm_came_after_leaving():
     # left home, but the episode ended before home could end it: no gap (not an infinite one in the JSON)
     env = make_egg_env(seed=0, time_limit_steps=8, min_steps_before_home_end=10, **SMALL)
     td = env.reset()
-    for k in range(8):
+    for _ in range(8):
         td["action"] = away
         td = env.step(td)["next"]
     assert "timeout" in env.last_outcome["reasons"] and env.last_outcome["home_gap_rad"] is None

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from collections import Counter, OrderedDict
 
-from egg_agent.rollout.episodes import condition_label as condition_name, tally_by_condition
+from egg_agent.rollout.episodes import condition_label as condition_name
+from egg_agent.rollout.episodes import tally_by_condition
 
 
 def by_condition(records: list[dict]) -> OrderedDict:

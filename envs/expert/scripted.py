@@ -205,6 +205,12 @@ class ExpertConfig:
     """Relative per-episode jitter of ``cut_block_cm`` and ``flip_fraction``."""
     give_up_steps: int = 30
     """Go home at the latest this many steps before the time limit."""
+    sync_exit: bool = True
+    """Relabelling (:meth:`ScriptedExpert.sync`): when another controller has lifted the turner out of the pan
+    (as high as the way home starts, or higher) while the egg is ready (or time is up), go home from there.
+    Off: back down to the current stroke first, as the expert decides the exit only at the rose centre; a
+    policy that leaves with the egg done is then labelled "go back in" beside the demos' "go home" at the
+    same poses (the stalled exits of ``dagger_cpu``'s first runs, docs/results.md). Demos never sync."""
 
     stroke_pattern: str = "adaptive"
     """How the turner stirs after the rim circles: ``"adaptive"`` (the phases above: each stroke's target is
@@ -697,13 +703,17 @@ class ScriptedExpert:
         limit = cfg.done_block_late_cm if late else cfg.done_block_cm
         return physics.max_block_cm() <= limit
 
+    def _time_to_finish(self, physics) -> bool:
+        """Go home now: the egg is ready or the time limit is near (``give_up_steps``)."""
+        return self.time_limit - self.t <= self.cfg.give_up_steps or self._ready_to_finish(physics)
+
     def _next_plan(self, physics) -> None:
         """Choose the next motion from the egg's state (the expert's decision rule)."""
         cfg = self.cfg
         if self.rim_left > 0:
             return self._plan_rim()
         at_tip = cfg.stroke_pattern == "rose" and self.n_motions % 2 == 0  # rose: go home from the centre only
-        if not at_tip and (self.time_limit - self.t <= cfg.give_up_steps or self._ready_to_finish(physics)):
+        if not at_tip and self._time_to_finish(physics):
             return self._start_return()
         egg = physics.egg_mask() & physics.in_pan()
         if not egg.any():
@@ -730,14 +740,19 @@ class ScriptedExpert:
     def _start_return(self) -> None:
         """Lift (with the regular ``rose`` pattern straight up from the pan centre, where it decides to go
         home: the way home always starts from the same pose, clear of the rim), then go home in joint space."""
-        cfg = self.cfg
-        self.plan = _Plan("return", [self._wp(self.xy_cmd, cfg.lift_height + 0.03, self.delta_cmd, True)])
+        self.plan = _Plan("return", [self._wp(self.xy_cmd, self._exit_clearance, self.delta_cmd, True)])
+
+    @property
+    def _exit_clearance(self) -> float:
+        """Clearance (m) of the point straight above the pan centre where the way home starts."""
+        return self.cfg.lift_height + 0.03
 
     def sync(self, physics) -> None:
         """Take the arm's actual state as the expert's own command (the relabeller: another controller --
         a learned policy -- drove the arm). The next :meth:`act` then plans from where the arm is: toward
         the current waypoint from the real tip (steering back to its path, off the wall), the egg deciding
-        the strokes and the exit as always."""
+        the strokes and the exit as always; where the arm was lifted out of the pan with the egg ready, it
+        goes home from there (``sync_exit``)."""
         if self.t <= self.pause or self.plan.phase == "approach":
             return  # the approach is a fixed joint-space path from the home pose
         self.q_cmd = np.asarray(physics.arm_qpos(), float).copy()
@@ -746,8 +761,12 @@ class ScriptedExpert:
         tip = physics.turner_tip_pos()
         rot = ik.fk(physics, self.q_cmd)[1]
         self.xy_cmd = np.asarray(tip[:2], float).copy()
-        self.clear_cmd = float(np.clip(tip[2] - self._tip_z(rot, 0.0), 0.0, self.cfg.lift_height + 0.03))
+        clearance = float(tip[2] - self._tip_z(rot, 0.0))
+        self.clear_cmd = float(np.clip(clearance, 0.0, self._exit_clearance))
         self.lag_steps = 0
+        if (self.cfg.sync_exit and self.plan.phase != "return" and clearance >= self._exit_clearance
+                and self._time_to_finish(physics)):
+            self.plan = _Plan("return", [])  # lifted out with the egg ready: the way home from here
 
     # ------------------------------------------------------------------ control step
     def _home_step(self) -> tuple[np.ndarray, int]:
