@@ -17,22 +17,27 @@ def test_committed_results_table_is_regenerated_from_results():
     assert results_block(ROOT / "docs" / "results.md") == results_table(ROOT / "results")
 
 
-def _summary(ok, n, seed, ends, gap=None):
+def _summary(ok, n, seed, ends, gap=None, failures=None):
     return {"experiment": "x", "train_seed": seed, "episodes": n, "successes": ok, "success_rate": ok / n,
-            "egg": {"ends": ends, "home_gap_rad_not_home": gap}, "test_seeds": [1_000_000, 1_000_001]}
+            "egg": {"ends": ends, "home_gap_rad_not_home": gap}, "test_seeds": [1_000_000, 1_000_001],
+            "by_condition": {"plain@180": {"success": ok, "trials": n, "failures": failures or {}}}}
 
 
 def test_results_table_pools_a_seeds_parts_and_writes_the_block(tmp_path, cli):
     row = tmp_path / "results" / "x-row"
     row.mkdir(parents=True)
     (row / "seed0.json").write_text(json.dumps(_summary(2, 8, 0, {"home": 8})))
-    (row / "seed0-more.json").write_text(json.dumps(_summary(4, 8, 0, {"home": 6, "timeout": 2}, gap=0.1)))
-    (row / "seed1.json").write_text(json.dumps(_summary(0, 16, 1, {"timeout": 16}, gap=0.2)))
+    (row / "seed0-more.json").write_text(json.dumps(_summary(4, 8, 0, {"home": 6, "timeout": 2}, gap=0.1,
+                                                            failures={"raw": 2, "timeout": 2})))
+    (row / "seed1.json").write_text(json.dumps(_summary(0, 16, 1, {"timeout": 16}, gap=0.2,
+                                                        failures={"timeout": 16, "burn": 9, "block": 12})))
     (row / "command.txt").write_text("python -m egg_agent evaluate ...\n")
     table = results_table(tmp_path / "results")
     line = [x for x in table.splitlines() if x.startswith("| x-row")][0]
     assert "6/16, 0/16" in line and "**19% ± 27**" in line and "| 32 |" in line and "18 timeout, 14 home" in line
     assert "not home: 0.15 rad from home at the nearest" in line
+    # the egg's failure reasons pooled over the summaries; the ends (timeout) are not counted twice
+    assert "18 timeout, 14 home; failed on: 12 block, 9 burn, 2 raw; not home" in line
     md = tmp_path / "results.md"
     md.write_text(f"# R\n\n{BEGIN}\nold\n{END}\n\nrest\n")
     r = cli("report", str(tmp_path / "results"), f"report.results_md={md}")

@@ -92,6 +92,18 @@ def next_step_table(rows: list[dict]) -> list[str]:
     return lines
 
 
+def _egg_failures(ss: list[dict], skip: set) -> list[tuple[str, int]]:
+    """The failure reasons of the summaries' episodes (``by_condition[*].failures``) other than the ends
+    in ``skip`` (time limit, torque limit: already counted as ends), most frequent first."""
+    n: dict = {}
+    for s in ss:
+        for cond in (s.get("by_condition") or {}).values():
+            for k, v in (cond.get("failures") or {}).items():
+                if k not in skip:
+                    n[k] = n.get(k, 0) + int(v)
+    return sorted(n.items(), key=lambda kv: (-kv[1], kv[0]))
+
+
 def results_table(results_dir: Path) -> str:
     """The markdown table of the rows under ``results_dir``."""
     lines = ["| row | experiment | success per training seed | mean ± sd over seeds | episodes | how they end | test seeds |",
@@ -114,6 +126,9 @@ def results_table(results_dir: Path) -> str:
             for k, v in ((s.get("egg") or {}).get("ends") or {}).items():
                 ends[k] = ends.get(k, 0) + int(v)
         how = ", ".join(f"{v} {k}" for k, v in sorted(ends.items(), key=lambda kv: (-kv[1], kv[0])))
+        why = _egg_failures(ss, skip=set(ends))
+        if why:  # what was wrong with the egg (an episode can fail on several: a burnt block that timed out)
+            how += "; failed on: " + ", ".join(f"{v} {k}" for k, v in why)
         gaps = [float(g) for s in ss if (g := (s.get("egg") or {}).get("home_gap_rad_not_home")) is not None]
         if gaps:  # how near home the episodes that did not end there came (a stalled exit: just over 0.08)
             how += f"; not home: {sum(gaps) / len(gaps):.2f} rad from home at the nearest"
