@@ -13,6 +13,7 @@ import torch
 
 from egg_agent.rollout.episodes import DAGGER_BASE, EpisodeSpec
 from egg_agent.rollout.runner import make_rollout_env
+from envs.expert.scripted import ExpertConfig
 
 TINY = dict(n_particles=24, cook_speed=4.0, time_limit_steps=40, image_size=32, home_hold_steps=2)
 
@@ -167,7 +168,7 @@ def _leave_for_home_rollout(sync_exit: bool, leave: int = 70, steps: int = 120):
 
 def test_relabeller_sends_a_lifted_arm_home_once_it_is_time():
     steps = 120
-    give_up = steps - 30  # ExpertConfig.give_up_steps before the time limit
+    give_up = steps - ExpertConfig().give_up_steps  # where the expert goes home at the latest
     label, arm = _leave_for_home_rollout(sync_exit=True, steps=steps)
     assert np.all(np.abs(arm[85:] - 0.15) < 0.01)  # the "policy" waits out there
     assert np.all(label[80:give_up - 2] > arm[80:give_up - 2] + 0.05)  # before give-up: back in to the stroke
