@@ -34,13 +34,18 @@ LOSS_WEIGHT_KEYS = ("motor", "torque", "tactile", "image", "image_whole", "image
 class SelectConfig:
     """``train.select``: rollout-based checkpoint selection (robomimic's practice; not in the paper, off by
     default). Every ``every`` MTRNN (and DAgger) epochs the current policy runs closed loop on validation
-    seeds (``2,000,000 + 1000 * seed + trial``, apart from demo and test seeds), ``trials`` episodes per
-    condition of ``collect.ingredients`` x ``collect.heats``; the best success rate (ties: the fewest raw +
-    burnt + pushed-out particles) is kept as ``checkpoints/best.pt``, which ``evaluate`` then uses."""
+    seeds (``2,000,000 + 1000 * seed + trial``, apart from demo and test seeds: ``evaluate``'s episodes with
+    ``eval.seed_base=2000000 eval.seed=<seed>``), ``trials`` episodes per condition of
+    ``collect.ingredients`` x ``collect.heats``; the best success rate (ties: the fewest raw + burnt +
+    pushed-out particles) is kept as ``checkpoints/best.pt``, which ``evaluate`` then uses."""
 
     every: int = 0
     trials: int = 1
     workers: int = 2
+    #: the stages whose policies are candidates: "policy" (the MTRNN, ACT or BC-RNN stage) and "dagger"
+    #: (the policy the DAgger stage starts from, then every ``every`` epochs and each round's end); e.g.
+    #: [dagger] with ``every`` = ``train.dagger.epochs``: the candidates are exactly rounds 0..R
+    stages: list[str] = field(default_factory=lambda: ["policy", "dagger"])
 
 
 @dataclass
@@ -432,6 +437,8 @@ def validate(cfg: DictConfig) -> None:
     _check(t.select.every >= 0, "train.select.every", "an integer >= 0 (0: off)", t.select.every)
     for key in ("trials", "workers"):
         _check(t.select[key] >= 1, f"train.select.{key}", "an integer >= 1", t.select[key])
+    _check(len(t.select.stages) >= 1 and all(s in ("policy", "dagger") for s in t.select.stages),
+           "train.select.stages", "a non-empty list of 'policy' and 'dagger'", list(t.select.stages))
     c = cfg.collect
     _check(c.trials >= 1, "collect.trials", "an integer >= 1", c.trials)
     _check(c.workers >= 1, "collect.workers", "an integer >= 1", c.workers)

@@ -136,6 +136,34 @@ def test_rollout_checkpoint_selection_keeps_the_best_and_evaluate_uses_it(cli, t
     assert final.returncode == 0 and final.summary["checkpoint"].endswith("final.pt")
 
 
+@pytest.mark.slow
+def test_selection_over_dagger_rounds_checks_round_0_on_the_validation_seeds(cli, tmp_path):
+    """``train.select`` in a DAgger stage resumed from the policy stage's ``round_0.pt``: round 0's policy is
+    checked before any DAgger epoch (the candidates are rounds 0..R), and the checks are ``evaluate``'s
+    episodes on the validation seeds (``eval.seed_base=2000000 eval.seed=<train seed>``), never the test ones."""
+    base = ["train", "env=fast", "env.image_size=32", "env.time_limit_steps=30", "collect.trials=1",
+            "collect.ingredients=[plain]", "collect.heats=[190]", "collect.progress=false", "train.cae_epochs=1",
+            "train.mtrnn_epochs=2", "train.progress=false", "train.stages=[cae,features,mtrnn,dagger]",
+            "train.dagger.trials=1", "train.dagger.epochs=2", "train.dagger.workers=1", "train.dagger.beta=[0.0]"]
+    first = cli(*base, "train.dagger.rounds=1", "hydra.run.dir=first")
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert "selection" not in first.summary
+    r = cli(*base, "train.dagger.rounds=2", f"train.resume={first.run_dir / 'checkpoints' / 'round_0.pt'}",
+            "train.select.every=2", "train.select.trials=1", "train.select.workers=1", "hydra.run.dir=second")
+    assert r.returncode == 0, r.stderr[-3000:]
+    curve = r.summary["selection"]["curve"]
+    assert curve["epoch"] == [2.0, 4.0, 6.0]  # round 0's policy (MTRNN epoch 2), then the end of rounds 0 and 1
+    assert "select: dagger epoch 0: validation success" in r.stderr
+    ev = cli("evaluate", f"eval.checkpoint={first.run_dir / 'checkpoints' / 'round_0.pt'}", "env=fast",
+             "env.image_size=32", "env.time_limit_steps=30", "eval.ingredients=[plain]", "eval.heats=[190]",
+             "eval.trials=1", "eval.seed_base=2000000", "eval.figures=false", "eval.progress=false")
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    assert ev.summary["test_seeds"] == [2_000_000]
+    assert ev.summary["success_rate"] == curve["success_rate"][0]
+    assert ev.summary["egg"]["steps"] == curve["egg_steps"][0]
+    assert ev.summary["egg"]["mean_doneness"] == pytest.approx(curve["egg_mean_doneness"][0])
+
+
 def _leave_for_home_rollout(sync_exit: bool, leave: int = 70, steps: int = 120):
     """A "policy" episode (egg at 190 degC) that executes the expert's labels until ``leave``, then lifts the arm out of
     the pan to 0.15 rad short of home (the wrist pitch) and stays there, as ``dagger_cpu``'s stalled exits

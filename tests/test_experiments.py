@@ -89,6 +89,7 @@ def test_feedback_ablation_differs_only_in_the_rates(base, ablation, feedback):
     ("collect.command_noise=-0.1", "collect.command_noise"),
     ("collect.command_noise_corr=1.0", "collect.command_noise_corr"),
     ("collect.random_duration=[5,2]", "collect.random_duration"),
+    ("train.select.stages=[dagger,mtrnn]", "train.select.stages"),
 ])
 def test_bad_command_noise_is_a_config_error(override, needle):
     with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):

@@ -374,7 +374,7 @@ class Trainer:
                 self.model.mtrnn.train()
             if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < epochs:
                 self.save(stage, epoch + 1, {"mtrnn": opt.state_dict()})
-            if t.select.every and ((offset + epoch + 1) % t.select.every == 0 or epoch + 1 == epochs):
+            if self.selects(stage) and ((offset + epoch + 1) % t.select.every == 0 or epoch + 1 == epochs):
                 self.select_checkpoint(stage, epoch + 1, opt)
                 self.model.mtrnn.train()
         bar.close()
@@ -449,11 +449,22 @@ class Trainer:
             bar.set_postfix(loss=f"{metrics['total']:.5f}")
             if (epoch + 1) % t.checkpoint_every == 0 and epoch + 1 < epochs:  # dagger's optimiser: under "mtrnn"
                 self.save(stage, epoch + 1, {"mtrnn" if stage == "dagger" else stage: opt.state_dict()})
-            if t.select.every and ((epoch + 1) % t.select.every == 0 or epoch + 1 == epochs):
+            if self.selects(stage) and ((epoch + 1) % t.select.every == 0 or epoch + 1 == epochs):
                 self.select_checkpoint(stage, epoch + 1, opt)
         bar.close()
 
     # -- rollout-based checkpoint selection ---------------------------------------------------------
+    def selects(self, stage: str) -> bool:
+        """Whether ``train.select`` checks the policy in ``stage`` ("dagger", or the policy stage: "policy" in
+        ``train.select.stages``)."""
+        sel = self.cfg.train.select
+        return bool(sel.every) and ("dagger" if stage == "dagger" else "policy") in sel.stages
+
+    def selected_now(self) -> bool:
+        """Whether ``train.select`` has already checked the current weights (its curve ends at this epoch)."""
+        epochs = self.history.get("selection", {}).get("epoch", [])
+        return bool(epochs) and epochs[-1] == float(self.epochs.get(self.policy_stage, 0) + self.epochs.get("dagger", 0))
+
     def select_checkpoint(self, stage: str, epoch: int, opt) -> None:
         """``train.select``: the current policy closed loop on the validation seeds; the best so far is
         ``checkpoints/best.pt``. The curve (success and egg-state means per check) goes to the history."""
@@ -531,6 +542,10 @@ class Trainer:
         start_round, epoch0 = divmod(epoch, int(dg.epochs))
         if optim_state:
             opt.load_state_dict(optim_state["mtrnn"])
+        if self.selects("dagger") and epoch == 0 and not self.selected_now():
+            # round 0's policy (the policy stage's) is a candidate too: a run resumed from a policy-stage
+            # checkpoint (round_0.pt) has not checked it, and DAgger rounds can make the policy worse
+            self.select_checkpoint("dagger", 0, opt)
         for k in range(int(dg.rounds)):
             beta = float(dg.beta[min(k, len(dg.beta) - 1)])
             folder = self.run_dir / "dagger" / f"round_{k}"
