@@ -246,6 +246,12 @@ class EvalConfig:
     demo_dataset: Optional[str] = None
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     feedback: EvalFeedbackConfig = field(default_factory=EvalFeedbackConfig)
+    #: the policy's sensor values outside its training range at deployment: null (as trained, the checkpoint's
+    #: ``data.out_of_range``), "keep" or "clip" (clamped to the demos' min-max, as ``data.out_of_range=clip``
+    #: reads them; not in the paper). A policy trained on demos alone has the same weights either way (the demos
+    #: lie in their own range), so this is the deployment half of that choice; an override labels the run
+    #: ``<experiment>@eval.out_of_range(<value>)``
+    out_of_range: Optional[str] = None
     #: the relabeller's check (DAgger): the policy drives the first N steps, then a scripted expert synced to
     #: the arm's actual state takes over for the rest of the episode (null: off)
     takeover_step: Optional[int] = None

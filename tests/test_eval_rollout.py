@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tensordict import TensorDict
 
 from tests.helpers import TINY_ENV, TINY_EVAL, tiny_checkpoint
 
@@ -277,3 +278,32 @@ def test_evaluate_feedback_override_cli(cli, ckpts):
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     lines = [ln for ln in bad.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and "eval.feedback.image" in lines[0] and "1.5" in lines[0], bad.stderr
+
+
+def test_evaluate_out_of_range_override(cli, ckpts):
+    """``eval.out_of_range=clip`` deploys a policy trained with ``keep`` with its sensors clamped to the
+    training range (the deployed normaliser clamps a torque far beyond it); the run is labelled apart, the
+    summary says which range the policy read, and a bad value is a one-line error."""
+    from egg_agent.policy.model import NormalizeSensors, load_policy_checkpoint
+
+    for choice, clip in ((None, False), ("keep", False), ("clip", True)):
+        policy, _, _, norm = load_policy_checkpoint(str(ckpts["att"]), image_input="image", out_of_range=choice)
+        (ns,) = [m for m in policy.modules() if isinstance(m, NormalizeSensors)]
+        assert ns.clip is clip
+        td = TensorDict({k: torch.zeros(7 if m != "tactile" else 4) for m, k in
+                         zip(ns.modalities, ns.in_keys)}, [])
+        td.set(ns.in_keys[ns.modalities.index("torque")], torch.full((7,), 1e3))
+        y = ns(td).get(ns.out_keys[ns.modalities.index("torque")])
+        lo, hi = norm.ranges["torque"]
+        assert bool((y <= hi + 1e-6).all()) is clip
+    args = (f"eval.checkpoint={ckpts['att']}", *TINY_ENV, "eval.ingredients=[plain]", "eval.heats=[190]",
+            "eval.trials=1", "eval.figures=false", "eval.progress=false")
+    r = cli("evaluate", *args, "eval.out_of_range=clip")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.summary["out_of_range"] == "clip" and r.summary["experiment"] == "tiny@eval.out_of_range(clip)"
+    same = cli("evaluate", *args, "eval.out_of_range=keep")  # as trained: no label of its own
+    assert same.returncode == 0 and same.summary["experiment"] == "tiny" and same.summary["out_of_range"] == "keep"
+    bad = cli("evaluate", *args, "eval.out_of_range=wrap")
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    lines = [ln for ln in bad.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and "eval.out_of_range" in lines[0] and "wrap" in lines[0], bad.stderr

@@ -252,7 +252,7 @@ def with_feedback(model_cfg, overrides: Mapping[str, float] | None):
 
 def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_location="cpu",
                            inference: bool = True, inference_weights: str | None = None,
-                           feedback: Mapping[str, float] | None = None):
+                           feedback: Mapping[str, float] | None = None, out_of_range: str | None = None):
     """``(policy, model, model_cfg, normalizer)`` from a checkpoint file or an already loaded dict.
 
     The policy is the deployed one (``make_policy(..., inference=True)``: big CAE FC weights compressed
@@ -271,13 +271,14 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
     the returned ``model_cfg`` and the MTRNN cell's ``alpha`` then carry the new rates.
 
     A model trained with ``data.out_of_range=clip`` clamps its sensor inputs to the training range
-    (:class:`NormalizeSensors`), as its held-out data were read.
+    (:class:`NormalizeSensors`), as its held-out data were read; ``out_of_range`` ("keep" | "clip") replaces
+    the trained choice (``eval.out_of_range``).
     """
     ckpt = path_or_ckpt
     if not isinstance(ckpt, Mapping):
         ckpt = torch.load(ckpt, map_location=map_location, weights_only=True, mmap=True)
     model_cfg = checkpoint_model_config(ckpt)
-    clip = checkpoint_out_of_range(ckpt) == "clip"
+    clip = (out_of_range or checkpoint_out_of_range(ckpt)) == "clip"
     policy_cfg = checkpoint_policy_config(ckpt)
     if feedback and policy_cfg is not None:
         raise ValueError(f"feedback: the checkpoint's policy is {policy_cfg.name}; Eq. 10's feedback rates are the MTRNN's")

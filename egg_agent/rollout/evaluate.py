@@ -57,7 +57,7 @@ class EvalPolicy(torch.nn.Module):
     ones) or "hold" (command the current joint angles: a floor)."""
 
     def __init__(self, ckpt_path: str | None, kind: str = "model", threads: int = 1, feedback: dict | None = None,
-                 faults: list | None = None):
+                 faults: list | None = None, out_of_range: str | None = None):
         super().__init__()
         torch.set_num_threads(int(threads))
         self.kind = kind
@@ -65,7 +65,8 @@ class EvalPolicy(torch.nn.Module):
         if kind == "model":
             from egg_agent.policy.model import load_policy_checkpoint
 
-            self.policy, model, *_ = load_policy_checkpoint(str(ckpt_path), image_input="image", feedback=feedback)
+            self.policy, model, *_ = load_policy_checkpoint(str(ckpt_path), image_input="image", feedback=feedback,
+                                                            out_of_range=out_of_range)
             if faults:  # eval.faults: on what the policy reads (egg_agent/rollout/faults.py)
                 from egg_agent.rollout.faults import FaultyPolicy, parse_faults
 
@@ -82,10 +83,11 @@ class EvalPolicy(torch.nn.Module):
 
 
 def make_eval_policy(ckpt_path: str | None, kind: str = "model", threads: int = 1,
-                     feedback: dict | None = None, faults: list | None = None) -> EvalPolicy:
+                     feedback: dict | None = None, faults: list | None = None,
+                     out_of_range: str | None = None) -> EvalPolicy:
     """Policy factory for the collector workers (each loads the checkpoint itself); ``faults``: the
-    ``eval.faults`` entries as plain dicts."""
-    return EvalPolicy(ckpt_path, kind, threads, feedback, faults)
+    ``eval.faults`` entries as plain dicts; ``out_of_range``: ``eval.out_of_range`` (None: as trained)."""
+    return EvalPolicy(ckpt_path, kind, threads, feedback, faults, out_of_range)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -152,6 +154,8 @@ def _check(cfg: DictConfig) -> None:
     e = cfg.eval
     if e.policy not in POLICIES:
         raise ConfigError(f"eval.policy: expected one of {list(POLICIES)}, got {e.policy!r}")
+    if e.out_of_range not in (None, "keep", "clip"):
+        raise ConfigError(f"eval.out_of_range: expected null (as trained), 'keep' or 'clip', got {e.out_of_range!r}")
     if e.safety.out_of_range not in ("hold", "clip"):
         raise ConfigError(f"eval.safety.out_of_range: expected 'hold' or 'clip', got {e.safety.out_of_range!r}")
     if e.policy == "model" and not e.checkpoint:
@@ -337,10 +341,11 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     e = cfg.eval
     t0 = time.time()
     torch.set_num_threads(int(e.threads))
-    model_cfg, sizes, ck_path, attention, policy_name = None, None, None, None, None
+    model_cfg, sizes, ck_path, attention, policy_name, out_of_range = None, None, None, None, None, None
     experiment, train_seed = cfg.name, None
     fb_over = feedback_overrides(e) if e.policy == "model" else {}
     if e.policy == "model":
+        from egg_agent.policy.model import checkpoint_out_of_range
         from egg_agent.policy.registry import policy_label, policy_name_of
 
         policy_name = "mtrnn"
@@ -360,6 +365,10 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
         experiment = policy_label(experiment, policy_name, kind)  # e.g. paper_cpu@policy(act): a row of its own
         if fb_over:  # another policy than the trained one: its own row in a report
             experiment = f"{experiment}@eval.feedback(" + ",".join(f"{k}={v:g}" for k, v in sorted(fb_over.items())) + ")"
+        trained_range = checkpoint_out_of_range(ck)
+        out_of_range = str(e.out_of_range or trained_range)
+        if out_of_range != trained_range:  # deployed with another sensor range than trained: its own row
+            experiment = f"{experiment}@eval.out_of_range({out_of_range})"
         if e.takeover_step is not None:  # the expert finishes the episode: its own row too
             experiment = f"{experiment}@takeover({int(e.takeover_step)})"
     faults = parse_faults(e.faults) if e.policy == "model" else []
@@ -376,7 +385,8 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     schedule = make_schedule(e.ingredients, e.heats, e.trials, seed=int(e.seed), base=int(e.seed_base), mode=mode,
                              trial_major=False)
     policy_kw = dict(ckpt_path=ck_path, kind=str(e.policy), threads=int(e.threads), feedback=fb_over or None,
-                     faults=[f.record() for f in faults] or None)
+                     faults=[f.record() for f in faults] or None,
+                     out_of_range=e.out_of_range if e.policy == "model" else None)
     # head-camera frames are kept for the first episode (CAE figure, video) and the first video_episodes
     n_img = max(int(e.video_episodes) if e.video else 0, 1 if (e.figures or e.video or e.arrays_per_condition > 0) else 0)
     keep_images = {schedule[i].index for i in range(min(len(schedule), n_img))}
@@ -399,7 +409,9 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
                # the constant A of a gate-off model (1.0: the paper's ablation; model.fixed_attention)
                "fixed_attention": float(model_cfg.fixed_attention) if model_cfg is not None and not attention else None,
                "feedback": dataclasses.asdict(model_cfg.feedback) if model_cfg is not None else None,
-               "feedback_override": fb_over, "faults": [f.record() for f in faults], "faults_label": fault_label(faults),
+               "feedback_override": fb_over,
+               # the sensor range the policy read: "keep" | "clip" (eval.out_of_range, or as trained); null for a baseline
+               "out_of_range": out_of_range, "faults": [f.record() for f in faults], "faults_label": fault_label(faults),
                "takeover_step": e.takeover_step if e.policy == "model" else None,
                "eval_key": eval_key(cfg), "test_seeds": sorted({int(x.seed) for x in schedule}),
                **summarize(records, run_dir, title)}
