@@ -445,6 +445,9 @@ def validate(cfg: DictConfig) -> None:
         _check(t.select[key] >= 1, f"train.select.{key}", "an integer >= 1", t.select[key])
     _check(len(t.select.stages) >= 1 and all(s in ("policy", "dagger") for s in t.select.stages),
            "train.select.stages", "a non-empty list of 'policy' and 'dagger'", list(t.select.stages))
+    _check(not t.select.every or "policy" in t.select.stages or "dagger" in t.stages, "train.select.stages",
+           "'policy' among them where train.stages has no dagger stage (nothing would be selected)",
+           list(t.select.stages))
     c = cfg.collect
     _check(c.trials >= 1, "collect.trials", "an integer >= 1", c.trials)
     _check(c.workers >= 1, "collect.workers", "an integer >= 1", c.workers)

@@ -89,8 +89,16 @@ def test_feedback_ablation_differs_only_in_the_rates(base, ablation, feedback):
     ("collect.command_noise=-0.1", "collect.command_noise"),
     ("collect.command_noise_corr=1.0", "collect.command_noise_corr"),
     ("collect.random_duration=[5,2]", "collect.random_duration"),
-    ("train.select.stages=[dagger,mtrnn]", "train.select.stages"),
 ])
 def test_bad_command_noise_is_a_config_error(override, needle):
     with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
         validate(compose_train(override))
+
+
+@pytest.mark.parametrize("overrides", [
+    ["train.select.stages=[dagger,mtrnn]"],  # not a stage name of train.select
+    ["train.select.every=5", "train.select.stages=[dagger]"],  # no dagger stage to select in
+])
+def test_bad_select_stages_are_config_errors(overrides):
+    with pytest.raises(ConfigError, match=r"train\.select\.stages"):
+        validate(compose_train(*overrides))
