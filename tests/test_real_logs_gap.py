@@ -98,10 +98,11 @@ def test_out_of_range_setting_is_checked():
 
 
 def test_only_real_logs_and_dagger_cpu_clip():
-    """The real logs (their held-out log) and dagger_cpu (its rounds) clip; the paper's recipes keep."""
+    """The real logs (their held-out log) and dagger_cpu and its selected variant (their rounds) clip; the
+    paper's recipes keep."""
     for p in sorted((conf_dir() / "experiment").glob("*.yaml")):
         cfg = compose_train(f"+experiment={p.stem}")
-        clips = p.stem.startswith("real_logs") or p.stem == "dagger_cpu"
+        clips = p.stem.startswith("real_logs") or p.stem in ("dagger_cpu", "dagger_select_cpu")
         assert cfg.data.out_of_range == ("clip" if clips else "keep"), p.stem
         new_keys = (cfg.train.val_fraction, dict(cfg.train.input_noise_by_modality), cfg.train.weight_decay)
         assert new_keys == (0.0, {}, 0.0), p.stem  # off everywhere (real_logs_robust was chosen with them)
