@@ -42,6 +42,7 @@ from tensordict import TensorDictBase
 from egg_agent.analysis.tables import by_condition, success_table
 from egg_agent.atomic import atomic_path, write_json, write_text
 from egg_agent.config import feedback_overrides, to_container
+from egg_agent.data.config import OUT_OF_RANGE
 from egg_agent.errors import ConfigError
 from egg_agent.logs import note
 from egg_agent.rollout.episodes import make_schedule
@@ -154,8 +155,9 @@ def _check(cfg: DictConfig) -> None:
     e = cfg.eval
     if e.policy not in POLICIES:
         raise ConfigError(f"eval.policy: expected one of {list(POLICIES)}, got {e.policy!r}")
-    if e.out_of_range not in (None, "keep", "clip"):
-        raise ConfigError(f"eval.out_of_range: expected null (as trained), 'keep' or 'clip', got {e.out_of_range!r}")
+    if e.out_of_range is not None and e.out_of_range not in OUT_OF_RANGE:
+        raise ConfigError(f"eval.out_of_range: expected null (as trained) or one of {list(OUT_OF_RANGE)}, "
+                          f"got {e.out_of_range!r}")
     if e.safety.out_of_range not in ("hold", "clip"):
         raise ConfigError(f"eval.safety.out_of_range: expected 'hold' or 'clip', got {e.safety.out_of_range!r}")
     if e.policy == "model" and not e.checkpoint:
@@ -386,7 +388,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
                              trial_major=False)
     policy_kw = dict(ckpt_path=ck_path, kind=str(e.policy), threads=int(e.threads), feedback=fb_over or None,
                      faults=[f.record() for f in faults] or None,
-                     out_of_range=e.out_of_range if e.policy == "model" else None)
+                     out_of_range=out_of_range)
     # head-camera frames are kept for the first episode (CAE figure, video) and the first video_episodes
     n_img = max(int(e.video_episodes) if e.video else 0, 1 if (e.figures or e.video or e.arrays_per_condition > 0) else 0)
     keep_images = {schedule[i].index for i in range(min(len(schedule), n_img))}
