@@ -460,10 +460,14 @@ class Trainer:
         sel = self.cfg.train.select
         return bool(sel.every) and ("dagger" if stage == "dagger" else "policy") in sel.stages
 
+    def selection_epoch(self) -> float:
+        """The epoch axis of ``train.select``'s curve: the policy stage's epochs + the DAgger stage's."""
+        return float(self.epochs.get(self.policy_stage, 0) + self.epochs.get("dagger", 0))
+
     def selected_now(self) -> bool:
         """Whether ``train.select`` has already checked the current weights (its curve ends at this epoch)."""
         epochs = self.history.get("selection", {}).get("epoch", [])
-        return bool(epochs) and epochs[-1] == float(self.epochs.get(self.policy_stage, 0) + self.epochs.get("dagger", 0))
+        return bool(epochs) and epochs[-1] == self.selection_epoch()
 
     def select_checkpoint(self, stage: str, epoch: int, opt) -> None:
         """``train.select``: the current policy closed loop on the validation seeds; the best so far is
@@ -485,7 +489,7 @@ class Trainer:
         egg = egg_state_means(outs)
         bad = sum(o["raw"] + o["burnt"] + o["pushed_out"] for o in outs) / len(outs)
         curve = self.history.setdefault("selection", {})
-        for k, v in (("epoch", float(self.epochs.get(self.policy_stage, 0) + self.epochs.get("dagger", 0))),
+        for k, v in (("epoch", self.selection_epoch()),
                      ("success_rate", rate), ("bad_particles", bad),
                      *((f"egg_{k}", float(egg[k])) for k in EGG_STATE_FIELDS)):
             curve.setdefault(k, []).append(v)
