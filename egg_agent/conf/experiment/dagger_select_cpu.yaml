@@ -9,7 +9,7 @@ defaults:
 name: dagger_select_cpu
 train:
   select:
-    every: 2000
+    every: ${train.dagger.epochs}  # a check at the end of every round
     trials: 2
     workers: 2
     stages: [dagger]
