@@ -69,6 +69,25 @@ def test_constant_gate_ablation_differs_only_in_the_constant():
     assert a == b
 
 
+@pytest.mark.parametrize("rung,path,value", [
+    ("dart_cpu", ("collect", "command_noise"), 0.02),
+    ("image_weight_cpu", ("train", "loss_weights"), {"image": 0.1}),
+])
+def test_ladder_rungs_differ_from_the_clipped_mtrnn_stage_in_one_key(rung, path, value):
+    """Issue 18's rungs are dagger_cpu's MTRNN stage (no DAgger rounds, sensors clipped) plus one change."""
+    from omegaconf import OmegaConf
+
+    a = OmegaConf.to_container(compose_train("+experiment=dagger_cpu", "train.stages=[cae,features,mtrnn]"))
+    b = OmegaConf.to_container(compose_train(f"+experiment={rung}"))
+    assert b["data"]["out_of_range"] == "clip" and b["train"]["stages"] == ["cae", "features", "mtrnn"]
+    group, key = path
+    assert b[group][key] == value and a[group][key] != value
+    a[group].pop(key), b[group].pop(key)
+    a["train"].pop("dagger"), b["train"].pop("dagger")
+    assert (a.pop("name"), b.pop("name")) == ("dagger_cpu", rung)
+    assert a == b  # same demos design, CAEs, attention, feedback, epochs and evaluation
+
+
 @pytest.mark.parametrize("base,ablation,feedback", [
     ("paper", "feedback_low", (0.4, 0.2)), ("paper", "feedback_high", (0.95, 0.9)),
     ("paper_cpu", "feedback_low_cpu", (0.4, 0.2)), ("paper_cpu", "feedback_high_cpu", (0.95, 0.9)),
