@@ -106,6 +106,12 @@ class TrainConfig:
     loss_weights: dict[str, float] = field(default_factory=dict)
     #: clip the global gradient norm (0 = off)
     grad_clip: float = 0.0
+    #: hold at the end (not in the paper; 0 = off): every demo is extended by this many steps that repeat its
+    #: last step (inputs and targets), so the policy learns that the pose it ends in is where it stays. The
+    #: sim's demos end once the arm has held home for env.home_hold_steps (5) steps, too few to teach it to
+    #: settle there; eipl pads its sequences with the last value the same way. The policy stage's and the
+    #: DAgger stage's demos only (not DAgger's rollouts, not the next-step error's sequences)
+    end_hold_steps: int = 0
     #: early stopping on a validation window (not in the paper; 0 = off): the last ``val_fraction`` of every
     #: training episode's steps is left out of the MTRNN's gradient steps; every ``val_every`` epochs the
     #: next-step error (Eq. 11, clean inputs, feedback as configured) on that window is measured, and at the
@@ -423,6 +429,7 @@ def validate(cfg: DictConfig) -> None:
            "a positive multiple of 8", bc.cae_image_size)
     _check(bc.cae_batch >= 2, "bench.cae_batch", "an integer >= 2 (the latent batch norm)", bc.cae_batch)
     _check(bc.cae_steps >= 1, "bench.cae_steps", "a positive integer", bc.cae_steps)
+    _check(t.end_hold_steps >= 0, "train.end_hold_steps", "an integer >= 0 (0 = off)", t.end_hold_steps)
     for k, v in (t.loss_weights or {}).items():
         _check(k in LOSS_WEIGHT_KEYS, "train.loss_weights", f"keys from {list(LOSS_WEIGHT_KEYS)}", k)
         _check(v >= 0, f"train.loss_weights.{k}", "a number >= 0", v)

@@ -69,22 +69,23 @@ def test_constant_gate_ablation_differs_only_in_the_constant():
     assert a == b
 
 
-@pytest.mark.parametrize("rung,path,value", [
-    ("dart_cpu", ("collect", "command_noise"), 0.02),
-    ("image_weight_cpu", ("train", "loss_weights"), {"image": 0.1}),
+@pytest.mark.parametrize("base,rung,path,value", [
+    ("dagger_cpu", "dart_cpu", ("collect", "command_noise"), 0.02),
+    ("dagger_cpu", "image_weight_cpu", ("train", "loss_weights"), {"image": 0.1}),
+    ("dart_cpu", "dart_hold_cpu", ("train", "end_hold_steps"), 20),
 ])
-def test_ladder_rungs_differ_from_the_clipped_mtrnn_stage_in_one_key(rung, path, value):
-    """Issue 18's rungs are dagger_cpu's MTRNN stage (no DAgger rounds, sensors clipped) plus one change."""
+def test_ladder_rungs_differ_from_the_rung_below_in_one_key(base, rung, path, value):
+    """Issue 18's rungs: dagger_cpu's MTRNN stage (no DAgger rounds, sensors clipped) plus one change each."""
     from omegaconf import OmegaConf
 
-    a = OmegaConf.to_container(compose_train("+experiment=dagger_cpu", "train.stages=[cae,features,mtrnn]"))
+    a = OmegaConf.to_container(compose_train(f"+experiment={base}", "train.stages=[cae,features,mtrnn]"))
     b = OmegaConf.to_container(compose_train(f"+experiment={rung}"))
     assert b["data"]["out_of_range"] == "clip" and b["train"]["stages"] == ["cae", "features", "mtrnn"]
     group, key = path
     assert b[group][key] == value and a[group][key] != value
     a[group].pop(key), b[group].pop(key)
     a["train"].pop("dagger"), b["train"].pop("dagger")
-    assert (a.pop("name"), b.pop("name")) == ("dagger_cpu", rung)
+    assert (a.pop("name"), b.pop("name")) == (base, rung)
     assert a == b  # same demos design, CAEs, attention, feedback, epochs and evaluation
 
 

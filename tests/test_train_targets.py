@@ -70,3 +70,34 @@ def test_out_of_range_clip_clamps_the_training_sequences(ds, tmp_path, mode):
         if m in keys:
             worst = max(float(T[0, :9, a:b].abs().max()), float(target[0, 1:9, a:b].abs().max()))
             assert (worst <= bound[m] + 1e-6) == (mode == "clip"), (m, worst)
+
+
+def test_end_hold_extends_every_demo_with_its_last_step(ds, tmp_path, monkeypatch):
+    """train.end_hold_steps=3: the sequences the policy stage trains on are the demos' own, each followed by
+    3 valid steps that repeat its last input and target; the next-step error's sequences are left as read."""
+    cfg = compose_train("+experiment=smoke", "train.end_hold_steps=3", "train.mtrnn_epochs=2")
+    model_cfg = make_model_config(cfg, ds)
+    norm = ds.fit_normalizer(cfg.data.norm)
+    trainer = Trainer(cfg, tmp_path, ds, build_model(model_cfg), model_cfg, norm, torch.Generator(), None)
+    T0, target0, mask0 = trainer.io_sequences(ds)
+    T, target, mask = trainer.demo_sequences()
+    assert mask0.sum(1).tolist() == [9, 6] and mask.sum(1).tolist() == [12, 9] and T.shape[1] == 12
+    for i, n in enumerate((9, 6)):
+        assert torch.equal(T[i, :n], T0[i, :n]) and torch.equal(target[i, :n], target0[i, :n])
+        for t in range(n, n + 3):
+            assert torch.equal(T[i, t], T0[i, n - 1]) and torch.equal(target[i, t], target0[i, n - 1])
+        assert not mask[i, n + 3:].any()
+    seen = {}
+    monkeypatch.setattr(Trainer, "fit_mtrnn", lambda self, stage, T, target, mask, *a, **k: seen.update(mask=mask))
+    trainer.done.append("features")
+    trainer.stage_mtrnn()
+    assert seen["mask"].sum(1).tolist() == [12, 9]  # what the MTRNN stage fits
+    assert trainer.io_sequences(ds)[2].sum(1).tolist() == [9, 6]  # next_step_mse reads io_sequences
+
+
+def test_bad_end_hold_steps_is_a_config_error():
+    from egg_agent.config import validate
+    from egg_agent.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"train\.end_hold_steps"):
+        validate(compose_train("+experiment=smoke", "train.end_hold_steps=-1"))

@@ -298,13 +298,17 @@ class Trainer:
                 target[:, 1:, a:b] = io(cmd).get(IO_KEY)[:, :-1, a:b]
         return T, target, mask
 
+    def demo_sequences(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The demos' ``io_sequences``, each extended by ``train.end_hold_steps`` held last steps."""
+        return hold_end(*self.io_sequences(self.ds), int(self.cfg.train.end_hold_steps))
+
     def stage_mtrnn(self) -> None:
         t = self.cfg.train
         if self.image_views() and "features" not in self.done:
             raise ConfigError("train.stages: the mtrnn stage needs image features: add 'features' (and 'cae')")
         if self.policy_stage != "mtrnn":
             return self.stage_policy()
-        T, target, mask = self.io_sequences(self.ds)
+        T, target, mask = self.demo_sequences()
         opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr, weight_decay=float(t.weight_decay))
         start, optim_state = self._resume_point("mtrnn")
         if optim_state:
@@ -421,7 +425,7 @@ class Trainer:
         checkpoints, logging and ``train.select`` as for the MTRNN."""
         name = self.policy_stage
         pc = self.cfg.policy[name]
-        T, target, mask = self.io_sequences(self.ds)
+        T, target, mask = self.demo_sequences()
         net = self.model.net
         data = net.training_data(T, target, mask)
         opt = torch.optim.AdamW(net.parameters(), lr=float(pc.lr), weight_decay=float(pc.weight_decay))
@@ -535,7 +539,7 @@ class Trainer:
             raise ConfigError("train.dagger: DAgger needs the sim's expert; the training data are not sim demos")
         env_cfg = env_config_for(self.cfg, self.model_cfg)
         sizes = state_sizes_of(self.model)
-        demos = self.io_sequences(self.ds)
+        demos = self.demo_sequences()
         rounds, round_sets, history = [], [], self.history.setdefault("dagger_rounds", {})
         if mtrnn:
             opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr, weight_decay=float(t.weight_decay))
@@ -573,7 +577,7 @@ class Trainer:
                 # the CAEs learn the frames of the states the policy reaches, then every feature is re-encoded
                 self.refresh_caes([self.ds, *round_sets], int(dg.cae_epochs), k)
                 self.encode_features(self.ds)
-                demos = self.io_sequences(self.ds)
+                demos = self.demo_sequences()
                 for d_ in round_sets[:-1]:
                     self.encode_features(d_)
                 rounds = [self.io_sequences(d_) for d_ in round_sets[:-1]]
@@ -724,6 +728,24 @@ def policy_epoch(net, loss_fn, data: dict, opt, batch_size: int, generator: torc
             sums[k] = sums.get(k, 0.0) + float(v) * w
         n += w
     return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+def hold_end(T: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, n: int
+             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``train.end_hold_steps``: every sequence of padded episodes (``T``, ``target`` [B, L, D], ``mask``
+    [B, L], real steps first) extended by ``n`` valid steps repeating its last real step's input and target
+    (time padded to the longest; n = 0: unchanged)."""
+    if n <= 0:
+        return T, target, mask
+    lengths = mask.sum(1)
+    L = int(lengths.max()) + n
+    out_T, out_target = T.new_zeros(T.shape[0], L, T.shape[2]), target.new_zeros(target.shape[0], L, target.shape[2])
+    out_mask = torch.zeros(mask.shape[0], L, dtype=torch.bool)
+    for b, m in enumerate(lengths.tolist()):
+        out_T[b, :m], out_target[b, :m] = T[b, :m], target[b, :m]
+        out_T[b, m:m + n], out_target[b, m:m + n] = T[b, m - 1], target[b, m - 1]
+        out_mask[b, :m + n] = True
+    return out_T, out_target, out_mask
 
 
 def cat_padded(parts) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
