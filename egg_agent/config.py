@@ -107,10 +107,10 @@ class TrainConfig:
     #: clip the global gradient norm (0 = off)
     grad_clip: float = 0.0
     #: hold at the end (not in the paper; 0 = off): every demo is extended by this many steps that repeat its
-    #: last step (inputs and targets), so the policy learns that the pose it ends in is where it stays. The
-    #: sim's demos end once the arm has held home for env.home_hold_steps (5) steps, too few to teach it to
-    #: settle there; eipl pads its sequences with the last value the same way. The policy stage's and the
-    #: DAgger stage's demos only (not DAgger's rollouts, not the next-step error's sequences)
+    #: last step (inputs and targets), as eipl pads its sequences with the last value; the sim's demos end
+    #: once the arm has held home for env.home_hold_steps (5) steps. Meant to make the policy settle at home;
+    #: on dart_cpu it did not (docs/results.md, dart_hold_cpu). The policy stage's and the DAgger stage's
+    #: demos only (not DAgger's rollouts, not the next-step error's sequences)
     end_hold_steps: int = 0
     #: early stopping on a validation window (not in the paper; 0 = off): the last ``val_fraction`` of every
     #: training episode's steps is left out of the MTRNN's gradient steps; every ``val_every`` epochs the
