@@ -73,6 +73,7 @@ def test_constant_gate_ablation_differs_only_in_the_constant():
     ("dagger_cpu", "dart_cpu", ("collect", "command_noise"), 0.02),
     ("dagger_cpu", "image_weight_cpu", ("train", "loss_weights"), {"image": 0.1}),
     ("dart_cpu", "dart_hold_cpu", ("train", "end_hold_steps"), 20),
+    ("dagger_cpu", "select_cpu", ("train", "select"), {"every": 2500, "trials": 2, "workers": 2, "stages": ["policy"]}),
 ])
 def test_ladder_rungs_differ_from_the_rung_below_in_one_key(base, rung, path, value):
     """Issue 18's rungs: dagger_cpu's MTRNN stage (no DAgger rounds, sensors clipped) plus one change each."""

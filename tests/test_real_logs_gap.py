@@ -97,12 +97,15 @@ def test_out_of_range_setting_is_checked():
         dataset_from_config(DataConfig(eval_dirs=["/nonexistent"], out_of_range="clip"), "eval")
 
 
-def test_only_real_logs_and_dagger_cpu_clip():
-    """The real logs (their held-out log) and dagger_cpu and its selected variant (their rounds) clip; the
-    paper's recipes keep."""
+CLIPPED_RUNGS = ("dagger_cpu", "dagger_select_cpu", "select_cpu", "dart_cpu", "dart_hold_cpu", "image_weight_cpu")
+
+
+def test_only_real_logs_and_the_clipped_rungs_clip():
+    """The real logs (their held-out log), dagger_cpu and issue 18's rungs on its clipped MTRNN stage clip;
+    the paper's recipes and the other experiments keep."""
     for p in sorted((conf_dir() / "experiment").glob("*.yaml")):
         cfg = compose_train(f"+experiment={p.stem}")
-        clips = p.stem.startswith("real_logs") or p.stem in ("dagger_cpu", "dagger_select_cpu")
+        clips = p.stem.startswith("real_logs") or p.stem in CLIPPED_RUNGS
         assert cfg.data.out_of_range == ("clip" if clips else "keep"), p.stem
         new_keys = (cfg.train.val_fraction, dict(cfg.train.input_noise_by_modality), cfg.train.weight_decay)
         assert new_keys == (0.0, {}, 0.0), p.stem  # off everywhere (real_logs_robust was chosen with them)
