@@ -307,3 +307,21 @@ def test_evaluate_out_of_range_override(cli, ckpts):
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     lines = [ln for ln in bad.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and "eval.out_of_range" in lines[0] and "wrap" in lines[0], bad.stderr
+
+
+def test_rollouts_with_two_workers_leave_the_callers_thread_count():
+    """torchrl's MultiSyncCollector sets the calling process's torch threads and raises them again at
+    shutdown; run_schedule restores the caller's count, so a trainer that rolls out its policy mid-training
+    (train.select, DAgger) keeps training its MTRNN on one thread."""
+    from egg_agent.rollout.episodes import make_schedule
+    from egg_agent.rollout.evaluate import run_episodes
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        schedule = make_schedule(["plain"], [190.0], 2, seed=0, base=1_000_000, mode="expert", trial_major=False)
+        acc = run_episodes(schedule, dict(TINY_ENV_CFG, render_images=False), {}, 2, 8, None, {})
+        assert sorted(acc.outcome) == [0, 1]
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

@@ -132,6 +132,10 @@ def run_schedule(schedule: Sequence[EpisodeSpec], acc: EpisodeAccumulator, *, en
     if not schedule:
         return acc
     workers = max(1, min(int(workers), len(schedule)))
+    # torchrl's collectors set this process's torch threads (and MultiSyncCollector's shutdown raises them
+    # again): restored below, so a trainer that checks its policy in closed loop (train.select, DAgger)
+    # keeps its own thread count (two threads on the MTRNN's small matrices ran it ~4x slower here)
+    caller_threads = torch.get_num_threads()
     env_fns = [partial(make_rollout_env, s, threads=threads, **env_kwargs) for s in shard(schedule, workers)]
     common = dict(total_frames=-1, split_trajs=False, env_device="cpu", policy_device="cpu", storing_device="cpu",
                   trust_policy=True)
@@ -161,6 +165,7 @@ def run_schedule(schedule: Sequence[EpisodeSpec], acc: EpisodeAccumulator, *, en
     finally:
         bar.close()
         collector.shutdown()
+        torch.set_num_threads(caller_threads)
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
     return acc
