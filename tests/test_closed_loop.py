@@ -134,6 +134,16 @@ def test_rollout_checkpoint_selection_keeps_the_best_and_evaluate_uses_it(cli, t
                 "env.time_limit_steps=30", "eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=1",
                 "eval.figures=false", "eval.progress=false")
     assert final.returncode == 0 and final.summary["checkpoint"].endswith("final.pt")
+    # a run resumed from a checkpoint a check wrote (best.pt is a copy of one: the run's last.pt at that
+    # epoch) keeps the checks so far in its curve
+    best = torch.load(r.run_dir / "checkpoints" / "best.pt", weights_only=True)
+    assert (best["stage"], best["epoch"]) == ("mtrnn", sel["chosen"]["epoch"])
+    more = cli(*(a for a in args if not a.startswith("train.mtrnn_epochs")), "train.mtrnn_epochs=6",
+               f"train.resume={r.run_dir / 'checkpoints' / 'best.pt'}", "hydra.run.dir=more")
+    assert more.returncode == 0, more.stderr[-3000:]
+    assert more.summary["selection"]["curve"]["epoch"] == [2.0, 4.0, 6.0]
+    n = sel["curve"]["epoch"].index(sel["chosen"]["epoch"]) + 1  # the checks in best.pt's history
+    assert more.summary["selection"]["curve"]["success_rate"][:n] == sel["curve"]["success_rate"][:n]
 
 
 @pytest.mark.slow

@@ -498,9 +498,13 @@ class Trainer:
                      *((f"egg_{k}", float(egg[k])) for k in EGG_STATE_FIELDS)):
             curve.setdefault(k, []).append(v)
         best = self.history.setdefault("selection_best", {})
-        if not best or (rate, -bad) > (best["success_rate"][-1], -best["bad_particles"][-1]):
+        better = not best or (rate, -bad) > (best["success_rate"][-1], -best["bad_particles"][-1])
+        if better:
             for k in ("epoch", "success_rate", "bad_particles"):
                 best[k] = [curve[k][-1]]
+        # saved again with this check in its history: a run resumed from here keeps the check and the best
+        path = self.save(stage, epoch, {"mtrnn" if stage == "dagger" else stage: opt.state_dict()})
+        if better:
             self.keep_copy(path, "best.pt")
         note(f"select: {stage} epoch {epoch}: validation success {rate:.0%} (bad particles {bad:.1f}); "
              f"best {best['success_rate'][-1]:.0%} at epoch {best['epoch'][-1]:.0f}")
