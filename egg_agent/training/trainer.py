@@ -481,7 +481,8 @@ class Trainer:
         from egg_agent.rollout.evaluate import EGG_STATE_FIELDS, egg_state_means, env_config_for, run_episodes
 
         sel = self.cfg.train.select
-        path = self.save(stage, epoch, {"mtrnn" if stage == "dagger" else stage: opt.state_dict()})
+        optim_state = {"mtrnn" if stage == "dagger" else stage: opt.state_dict()}
+        path = self.save(stage, epoch, optim_state)
         sizes = state_sizes_of(self.model)
         schedule = make_schedule(list(self.cfg.collect.ingredients), [float(h) for h in self.cfg.collect.heats],
                                  int(sel.trials), seed=int(self.cfg.seed), base=VALIDATION_BASE, mode="policy")
@@ -503,7 +504,7 @@ class Trainer:
             for k in ("epoch", "success_rate", "bad_particles"):
                 best[k] = [curve[k][-1]]
         # saved again with this check in its history: a run resumed from here keeps the check and the best
-        path = self.save(stage, epoch, {"mtrnn" if stage == "dagger" else stage: opt.state_dict()})
+        path = self.save(stage, epoch, optim_state)
         if better:
             self.keep_copy(path, "best.pt")
         note(f"select: {stage} epoch {epoch}: validation success {rate:.0%} (bad particles {bad:.1f}); "
