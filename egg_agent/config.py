@@ -226,6 +226,10 @@ class EvalConfig:
     #: with a train run dir as ``checkpoint``: "selected" (``checkpoints/best.pt`` where ``train.select``
     #: chose one, else the final one) or "final"
     checkpoint_choice: str = "selected"
+    #: more train runs (or checkpoint files) of ``checkpoint``'s experiment whose policies act with it as one
+    #: ensemble: each keeps its own recurrent state and the joint command is the mean of theirs (not in the
+    #: paper; labelled ``<experiment>@ensemble(<K>)``, its training seeds joined as ``0+1+2``)
+    ensemble: list[str] = field(default_factory=list)
     ingredients: list[str] = field(default_factory=lambda: ["plain", "seaweed", "corn", "sausage"])
     heats: list[int] = field(default_factory=lambda: [180, 190])
     trials: int = 5

@@ -325,3 +325,54 @@ def test_rollouts_with_two_workers_leave_the_callers_thread_count():
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+def test_ensemble_sends_the_mean_command_of_members_that_keep_their_own_state(tmp_path):
+    """eval.ensemble: two tiny checkpoints (other weights) roll out in a real sim as one policy; replayed on
+    the same observations one by one (each carrying its own recurrent state), the members' commands
+    average to the ensemble's at every step, and the primer's member axis holds each member's state."""
+    from egg_agent.policy.ensemble import ensemble_state_sizes
+    from egg_agent.policy.registry import state_keys
+    from egg_agent.rollout.episodes import make_schedule
+    from egg_agent.rollout.evaluate import EvalPolicy
+    from egg_agent.rollout.runner import make_rollout_env
+
+    paths = [str(tiny_checkpoint(tmp_path / f"s{s}.pt", seed=s)) for s in (0, 1)]
+    ens = EvalPolicy(paths)
+    sizes = ensemble_state_sizes({"u_cf": 8, "u_cs": 3, "y_io": 68}, 2)
+    env = make_rollout_env(make_schedule(["plain"], [190], 1, seed=0, mode="policy"), TINY_ENV_CFG, state_sizes=sizes)
+    torch.manual_seed(0)
+    roll = env.rollout(5, ens)
+    assert roll.get(("mtrnn", "state", "u_cs")).shape == (5, 2, 3)
+    keys = state_keys()
+    singles = []
+    for k, path in enumerate(paths):
+        member, state, acts = EvalPolicy(path), None, []
+        for t in range(roll.shape[0]):
+            td = roll[t].select("observation", "is_init").clone()
+            if state is not None:
+                td.update(state)
+            out = member(td)
+            acts.append(out.get("action"))
+            state = TensorDict({keys[n]: out.get(("next", *keys[n])) for n in ("u_cf", "u_cs", "y_io")}, [])
+            # the ensemble's next state, member k's slice, is this member's
+            assert torch.allclose(roll.get(("next", "mtrnn", "state", "u_cs"))[t, k], state.get(keys["u_cs"]), atol=1e-6)
+        singles.append(torch.stack(acts))
+    assert not torch.allclose(singles[0], singles[1], atol=1e-4)  # the members do differ
+    assert torch.allclose(roll.get("action"), (singles[0] + singles[1]) / 2, atol=1e-5)
+
+
+def test_evaluate_ensemble_cli_labels_its_row_and_refuses_a_foreign_member(cli, tmp_path):
+    a, b = tiny_checkpoint(tmp_path / "a.pt", seed=0), tiny_checkpoint(tmp_path / "b.pt", seed=1)
+    other = tiny_checkpoint(tmp_path / "o.pt", seed=2, name="tiny_other")
+    args = (f"eval.checkpoint={a}", *TINY_ENV, "eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=1",
+            "eval.figures=false", "eval.progress=false")
+    r = cli("evaluate", *args, f"eval.ensemble=[{b}]")
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = r.summary
+    assert s["experiment"] == "tiny@ensemble(2)" and s["train_seed"] == "0+1" and s["commands_finite"]
+    assert [Path(p).name for p in s["ensemble"]] == ["a.pt", "b.pt"] and s["episodes"] == 1
+    for bad, what in ((other, "experiment"), (a, "already a member")):
+        x = cli("evaluate", *args, f"eval.ensemble=[{bad}]")
+        lines = [ln for ln in x.stderr.strip().splitlines() if ln.strip()]
+        assert x.returncode == 2 and len(lines) == 1 and "eval.ensemble[0]" in lines[0] and what in lines[0], x.stderr

@@ -55,25 +55,39 @@ from egg_agent.training import checkpoint as ckpt_io
 class EvalPolicy(torch.nn.Module):
     """The collector policy of a ``"policy"`` episode, under ``torch.no_grad``: ``kind`` "model" (the
     checkpoint's trained policy, in eval mode; ``feedback``: ``eval.feedback``'s rates replacing the trained
-    ones) or "hold" (command the current joint angles: a floor)."""
+    ones; a list of checkpoints: their :class:`~egg_agent.policy.ensemble.EnsemblePolicy`, ``eval.ensemble``)
+    or "hold" (command the current joint angles: a floor)."""
 
-    def __init__(self, ckpt_path: str | None, kind: str = "model", threads: int = 1, feedback: dict | None = None,
-                 faults: list | None = None, out_of_range: str | None = None):
+    def __init__(self, ckpt_path: str | list[str] | None, kind: str = "model", threads: int = 1,
+                 feedback: dict | None = None, faults: list | None = None, out_of_range: str | None = None):
         super().__init__()
         torch.set_num_threads(int(threads))
         self.kind = kind
         self.policy = None
         if kind == "model":
-            from egg_agent.policy.model import load_policy_checkpoint
+            paths = [str(p) for p in ckpt_path] if isinstance(ckpt_path, (list, tuple)) else [str(ckpt_path)]
+            members = [self._load(p, feedback, faults, out_of_range) for p in paths]
+            if len(members) == 1:
+                self.policy = members[0][0]
+            else:
+                from egg_agent.policy.ensemble import EnsemblePolicy
+                from egg_agent.policy.registry import state_keys, state_sizes_of
 
-            self.policy, model, *_ = load_policy_checkpoint(str(ckpt_path), image_input="image", feedback=feedback,
-                                                            out_of_range=out_of_range)
-            if faults:  # eval.faults: on what the policy reads (egg_agent/rollout/faults.py)
-                from egg_agent.rollout.faults import FaultyPolicy, parse_faults
-
-                io, mtrnn, act = self.policy.module
-                self.policy = FaultyPolicy(io, mtrnn, act, parse_faults(faults), model.layout)
+                keys = state_keys()
+                self.policy = EnsemblePolicy([m for m, _ in members], [keys[n] for n in state_sizes_of(members[0][1])])
             self.policy.eval()
+
+    @staticmethod
+    def _load(path: str, feedback, faults, out_of_range):
+        from egg_agent.policy.model import load_policy_checkpoint
+
+        policy, model, *_ = load_policy_checkpoint(path, image_input="image", feedback=feedback, out_of_range=out_of_range)
+        if faults:  # eval.faults: on what the policy reads (egg_agent/rollout/faults.py)
+            from egg_agent.rollout.faults import FaultyPolicy, parse_faults
+
+            io, mtrnn, act = policy.module
+            policy = FaultyPolicy(io, mtrnn, act, parse_faults(faults), model.layout)
+        return policy.eval(), model
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         with torch.no_grad():
@@ -83,11 +97,12 @@ class EvalPolicy(torch.nn.Module):
             return td
 
 
-def make_eval_policy(ckpt_path: str | None, kind: str = "model", threads: int = 1,
+def make_eval_policy(ckpt_path: str | list[str] | None, kind: str = "model", threads: int = 1,
                      feedback: dict | None = None, faults: list | None = None,
                      out_of_range: str | None = None) -> EvalPolicy:
-    """Policy factory for the collector workers (each loads the checkpoint itself); ``faults``: the
-    ``eval.faults`` entries as plain dicts; ``out_of_range``: ``eval.out_of_range`` (None: as trained)."""
+    """Policy factory for the collector workers (each loads the checkpoint itself; a list: an ensemble);
+    ``faults``: the ``eval.faults`` entries as plain dicts; ``out_of_range``: ``eval.out_of_range`` (None:
+    as trained)."""
     return EvalPolicy(ckpt_path, kind, threads, feedback, faults, out_of_range)
 
 
@@ -191,6 +206,59 @@ def load_for_eval(checkpoint: str, feedback: dict | None = None):
     from egg_agent.policy.registry import state_sizes_of
 
     return ck, model_cfg, state_sizes_of(model)
+
+
+def checkpoint_identity(ck: dict, default_name: str) -> tuple[str, object, str]:
+    """``(experiment, training seed, policy name)`` of a loaded checkpoint: its run's ``name`` (with
+    ``@dagger_round(k)`` for a policy before DAgger's last round), ``seed`` and ``policy`` group."""
+    from egg_agent.policy.registry import policy_name_of
+
+    experiment, train_seed, policy_name = default_name, None, "mtrnn"
+    try:
+        tconf = ckpt_io.config_of(ck)
+        experiment, train_seed = tconf.get("name", experiment), tconf.get("seed")
+        policy_name = policy_name_of(tconf)
+        if ck.get("stage") == "dagger" and "dagger" not in list(ck.get("done_stages", [])):
+            # a policy before DAgger's last round (checkpoints/round_<k>.pt): a rung of its own
+            experiment = f"{experiment}@dagger_round({int(ck['epoch']) // int(tconf['train']['dagger']['epochs'])})"
+    except (KeyError, TypeError, ValueError, AttributeError):
+        pass
+    return experiment, train_seed, policy_name
+
+
+def ensemble_members(e, ck: dict, model_cfg, sizes: dict, feedback: dict | None):
+    """``eval.ensemble`` checked against ``eval.checkpoint`` (loaded: ``ck``, ``model_cfg``, ``sizes``): every
+    member is another training run of the same experiment and policy, with the same inputs, state sizes and
+    sensor range. Returns ``(checkpoint paths, the ensemble's state sizes, training seeds)``, eval.checkpoint's
+    first; a member that differs is a one-line :class:`ConfigError` naming it."""
+    from egg_agent.policy.ensemble import ensemble_state_sizes
+    from egg_agent.policy.model import checkpoint_out_of_range
+
+    if e.faults:
+        raise ConfigError("eval.faults: not with eval.ensemble (each member would draw its own noise); "
+                          "evaluate the members one by one")
+    name, seed, policy = checkpoint_identity(ck, "")
+    paths, seeds = [ck["path"]], [seed]
+    for i, member in enumerate(e.ensemble):
+        field = f"eval.ensemble[{i}]"
+        try:
+            ck_m, cfg_m, sizes_m = load_for_eval(str(ckpt_io.find_policy(member, str(e.checkpoint_choice))), feedback)
+        except ConfigError as err:
+            raise ConfigError(f"{field}: {err}") from None
+        name_m, seed_m, policy_m = checkpoint_identity(ck_m, "")
+        for what, mine, theirs in (("experiment", name_m, name), ("policy", policy_m, policy),
+                                   ("modalities", list(cfg_m.modalities), list(model_cfg.modalities)),
+                                   ("CAE image size", cfg_m.cae.image_size, model_cfg.cae.image_size),
+                                   ("recurrent state sizes", sizes_m, sizes),
+                                   ("data.out_of_range", checkpoint_out_of_range(ck_m), checkpoint_out_of_range(ck))):
+            if mine != theirs:
+                raise ConfigError(f"{field}: {ck_m['path']} has {what} {mine!r}, eval.checkpoint has {theirs!r} "
+                                  f"(an ensemble is training runs of one recipe)")
+        if ck_m["path"] in paths:
+            raise ConfigError(f"{field}: {ck_m['path']} is already a member (eval.checkpoint or an earlier entry)")
+        paths.append(ck_m["path"])
+        seeds.append(seed_m)
+    return paths, ensemble_state_sizes(sizes, len(paths)), seeds
 
 
 def env_config_for(cfg: DictConfig, model_cfg=None) -> dict:
@@ -330,7 +398,7 @@ def eval_key(cfg: DictConfig) -> str:
     ev = to_container(cfg.eval)
     for k in ("checkpoint", "workers", "progress", "figures", "video", "demo_dataset", "threads", "chunk_steps"):
         ev.pop(k, None)
-    for k, off in (("faults", []), ("scene_measures", False)):  # issue 20's keys at their defaults: the key of
+    for k, off in (("faults", []), ("scene_measures", False), ("ensemble", [])):  # keys added later, at their defaults: the key of
         if ev.get(k) == off:  # an evaluation without them is the one it had before they existed
             ev.pop(k)
     blob = json.dumps({"eval": ev, "env": to_container(cfg.env)}, sort_keys=True)
@@ -344,27 +412,22 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     t0 = time.time()
     torch.set_num_threads(int(e.threads))
     model_cfg, sizes, ck_path, attention, policy_name, out_of_range = None, None, None, None, None, None
+    members = None  # eval.ensemble: every member's checkpoint, eval.checkpoint's first
     experiment, train_seed = cfg.name, None
     fb_over = feedback_overrides(e) if e.policy == "model" else {}
     if e.policy == "model":
         from egg_agent.policy.model import checkpoint_out_of_range
-        from egg_agent.policy.registry import policy_label, policy_name_of
+        from egg_agent.policy.registry import policy_label
 
-        policy_name = "mtrnn"
         ck, model_cfg, sizes = load_for_eval(str(ckpt_io.find_policy(e.checkpoint, str(e.checkpoint_choice))), fb_over)
         ck_path = ck["path"]
         attention = bool(model_cfg.attention)
-        try:
-            tconf = ckpt_io.config_of(ck)
-            experiment, train_seed = tconf.get("name", experiment), tconf.get("seed")
-            policy_name = policy_name_of(tconf)
-            if ck.get("stage") == "dagger" and "dagger" not in list(ck.get("done_stages", [])):
-                # a policy before DAgger's last round (checkpoints/round_<k>.pt): a rung of its own
-                experiment = f"{experiment}@dagger_round({int(ck['epoch']) // int(tconf['train']['dagger']['epochs'])})"
-        except (KeyError, TypeError, ValueError, AttributeError):
-            pass
+        experiment, train_seed, policy_name = checkpoint_identity(ck, experiment)
         kind = str(getattr(model_cfg, "attention_kind", "paper")) if attention else None
         experiment = policy_label(experiment, policy_name, kind)  # e.g. paper_cpu@policy(act): a row of its own
+        if e.ensemble:  # eval.ensemble: the mean command of these checkpoints and eval.checkpoint's
+            members, sizes, seeds = ensemble_members(e, ck, model_cfg, sizes, fb_over)
+            experiment, train_seed = f"{experiment}@ensemble({len(members)})", "+".join(str(x) for x in seeds)
         if fb_over:  # another policy than the trained one: its own row in a report
             experiment = f"{experiment}@eval.feedback(" + ",".join(f"{k}={v:g}" for k, v in sorted(fb_over.items())) + ")"
         trained_range = checkpoint_out_of_range(ck)
@@ -386,7 +449,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     mode = str(e.policy) if e.policy in ACTOR_POLICIES else "policy"
     schedule = make_schedule(e.ingredients, e.heats, e.trials, seed=int(e.seed), base=int(e.seed_base), mode=mode,
                              trial_major=False)
-    policy_kw = dict(ckpt_path=ck_path, kind=str(e.policy), threads=int(e.threads), feedback=fb_over or None,
+    policy_kw = dict(ckpt_path=members or ck_path, kind=str(e.policy), threads=int(e.threads), feedback=fb_over or None,
                      faults=[f.record() for f in faults] or None,
                      out_of_range=out_of_range)
     # head-camera frames are kept for the first episode (CAE figure, video) and the first video_episodes
@@ -402,6 +465,8 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
                             faults=[f.record() for f in faults])
     title = f"Success rate ({cfg.name}, policy={e.policy})"
     summary = {"name": cfg.name, "seed": int(cfg.seed), "policy": str(e.policy), "checkpoint": ck_path,
+               # eval.ensemble: the members' checkpoints (eval.checkpoint's first; their training seeds: train_seed)
+               "ensemble": members,
                "experiment": experiment if e.policy == "model" else f"{e.policy}-policy", "train_seed": train_seed,
                # the checkpoint's learning algorithm (the policy group: mtrnn | act | bc_rnn; null for a baseline)
                "policy_name": policy_name,
