@@ -230,6 +230,9 @@ class EvalConfig:
     #: ensemble: each keeps its own recurrent state and the joint command is the mean of theirs (not in the
     #: paper; labelled ``<experiment>@ensemble(<K>)``, its training seeds joined as ``0+1+2``)
     ensemble: list[str] = field(default_factory=list)
+    #: how the ensemble's members' joint commands make its own: "mean" or "medoid" (the member nearest to all
+    #: the others, so a split between two behaviours goes to the majority; row ``@ensemble(<K>,medoid)``)
+    ensemble_mode: str = "mean"
     ingredients: list[str] = field(default_factory=lambda: ["plain", "seaweed", "corn", "sausage"])
     heats: list[int] = field(default_factory=lambda: [180, 190])
     trials: int = 5
@@ -475,6 +478,9 @@ def validate(cfg: DictConfig) -> None:
     _check(e.workers >= 1, "eval.workers", "an integer >= 1", e.workers)
     _check(e.checkpoint_choice in ("selected", "final"), "eval.checkpoint_choice", "'selected' or 'final'",
            e.checkpoint_choice)
+    from egg_agent.policy.ensemble import ENSEMBLE_MODES
+
+    _check(e.ensemble_mode in ENSEMBLE_MODES, "eval.ensemble_mode", f"one of {list(ENSEMBLE_MODES)}", e.ensemble_mode)
     _check(e.takeover_step is None or e.takeover_step >= 0, "eval.takeover_step", "an integer >= 0 or null",
            e.takeover_step)
     from egg_agent.rollout.faults import parse_faults

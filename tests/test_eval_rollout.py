@@ -327,23 +327,25 @@ def test_rollouts_with_two_workers_leave_the_callers_thread_count():
         torch.set_num_threads(before)
 
 
-def test_ensemble_sends_the_mean_command_of_members_that_keep_their_own_state(tmp_path):
-    """eval.ensemble: two tiny checkpoints (other weights) roll out in a real sim as one policy; replayed on
+@pytest.mark.parametrize("mode,members", [("mean", 2), ("medoid", 3)])
+def test_ensemble_sends_the_combined_command_of_members_that_keep_their_own_state(tmp_path, mode, members):
+    """eval.ensemble: tiny checkpoints (other weights) roll out in a real sim as one policy; replayed on
     the same observations one by one (each carrying its own recurrent state), the members' commands
-    average to the ensemble's at every step, and the primer's member axis holds each member's state."""
-    from egg_agent.policy.ensemble import ensemble_state_sizes
+    combine to the ensemble's at every step (their mean; the medoid's: one member's own command), and the
+    primer's member axis holds each member's state."""
+    from egg_agent.policy.ensemble import combine, ensemble_state_sizes
     from egg_agent.policy.registry import state_keys
     from egg_agent.rollout.episodes import make_schedule
     from egg_agent.rollout.evaluate import EvalPolicy
     from egg_agent.rollout.runner import make_rollout_env
 
-    paths = [str(tiny_checkpoint(tmp_path / f"s{s}.pt", seed=s)) for s in (0, 1)]
-    ens = EvalPolicy(paths)
-    sizes = ensemble_state_sizes({"u_cf": 8, "u_cs": 3, "y_io": 68}, 2)
+    paths = [str(tiny_checkpoint(tmp_path / f"s{s}.pt", seed=s)) for s in range(members)]
+    ens = EvalPolicy(paths, ensemble_mode=mode)
+    sizes = ensemble_state_sizes({"u_cf": 8, "u_cs": 3, "y_io": 68}, members)
     env = make_rollout_env(make_schedule(["plain"], [190], 1, seed=0, mode="policy"), TINY_ENV_CFG, state_sizes=sizes)
     torch.manual_seed(0)
     roll = env.rollout(5, ens)
-    assert roll.get(("mtrnn", "state", "u_cs")).shape == (5, 2, 3)
+    assert roll.get(("mtrnn", "state", "u_cs")).shape == (5, members, 3)
     keys = state_keys()
     singles = []
     for k, path in enumerate(paths):
@@ -359,12 +361,20 @@ def test_ensemble_sends_the_mean_command_of_members_that_keep_their_own_state(tm
             assert torch.allclose(roll.get(("next", "mtrnn", "state", "u_cs"))[t, k], state.get(keys["u_cs"]), atol=1e-6)
         singles.append(torch.stack(acts))
     assert not torch.allclose(singles[0], singles[1], atol=1e-4)  # the members do differ
-    assert torch.allclose(roll.get("action"), (singles[0] + singles[1]) / 2, atol=1e-5)
+    assert torch.allclose(roll.get("action"), combine(torch.stack(singles), mode), atol=1e-5)
+    if mode == "mean":
+        assert torch.allclose(roll.get("action"), torch.stack(singles).mean(0), atol=1e-5)
+    else:  # each step one member's own command, the one nearest the others
+        for t in range(roll.shape[0]):
+            a = torch.stack([x[t] for x in singles])
+            k = int(torch.cdist(a, a).sum(-1).argmin())
+            assert torch.allclose(roll.get("action")[t], singles[k][t], atol=1e-5)
 
 
 def test_evaluate_ensemble_cli_labels_its_row_and_refuses_a_foreign_member(cli, tmp_path):
     a, b = tiny_checkpoint(tmp_path / "a.pt", seed=0), tiny_checkpoint(tmp_path / "b.pt", seed=1)
     other = tiny_checkpoint(tmp_path / "o.pt", seed=2, name="tiny_other")
+    other_seed = tiny_checkpoint(tmp_path / "c.pt", seed=2)
     args = (f"eval.checkpoint={a}", *TINY_ENV, "eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=1",
             "eval.figures=false", "eval.progress=false")
     r = cli("evaluate", *args, f"eval.ensemble=[{b}]")
@@ -372,6 +382,11 @@ def test_evaluate_ensemble_cli_labels_its_row_and_refuses_a_foreign_member(cli, 
     s = r.summary
     assert s["experiment"] == "tiny@ensemble(2)" and s["train_seed"] == "0+1" and s["commands_finite"]
     assert [Path(p).name for p in s["ensemble"]] == ["a.pt", "b.pt"] and s["episodes"] == 1
+    m = cli("evaluate", *args, f"eval.ensemble=[{b},{other_seed}]", "eval.ensemble_mode=medoid")
+    assert m.returncode == 0, m.stderr[-3000:]
+    assert m.summary["experiment"] == "tiny@ensemble(3,medoid)" and m.summary["ensemble_mode"] == "medoid"
+    bad_mode = cli("evaluate", *args, f"eval.ensemble=[{b}]", "eval.ensemble_mode=vote")
+    assert bad_mode.returncode == 2 and "eval.ensemble_mode" in bad_mode.stderr and "Traceback" not in bad_mode.stderr
     for bad, what in ((other, "experiment"), (a, "already a member")):
         x = cli("evaluate", *args, f"eval.ensemble=[{bad}]")
         lines = [ln for ln in x.stderr.strip().splitlines() if ln.strip()]

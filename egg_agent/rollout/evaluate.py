@@ -59,7 +59,8 @@ class EvalPolicy(torch.nn.Module):
     or "hold" (command the current joint angles: a floor)."""
 
     def __init__(self, ckpt_path: str | list[str] | None, kind: str = "model", threads: int = 1,
-                 feedback: dict | None = None, faults: list | None = None, out_of_range: str | None = None):
+                 feedback: dict | None = None, faults: list | None = None, out_of_range: str | None = None,
+                 ensemble_mode: str = "mean"):
         super().__init__()
         torch.set_num_threads(int(threads))
         self.kind = kind
@@ -74,7 +75,8 @@ class EvalPolicy(torch.nn.Module):
                 from egg_agent.policy.registry import state_keys, state_sizes_of
 
                 keys = state_keys()
-                self.policy = EnsemblePolicy([m for m, _ in members], [keys[n] for n in state_sizes_of(members[0][1])])
+                self.policy = EnsemblePolicy([m for m, _ in members], [keys[n] for n in state_sizes_of(members[0][1])],
+                                             ensemble_mode)
             self.policy.eval()
 
     @staticmethod
@@ -99,11 +101,11 @@ class EvalPolicy(torch.nn.Module):
 
 def make_eval_policy(ckpt_path: str | list[str] | None, kind: str = "model", threads: int = 1,
                      feedback: dict | None = None, faults: list | None = None,
-                     out_of_range: str | None = None) -> EvalPolicy:
+                     out_of_range: str | None = None, ensemble_mode: str = "mean") -> EvalPolicy:
     """Policy factory for the collector workers (each loads the checkpoint itself; a list: an ensemble);
     ``faults``: the ``eval.faults`` entries as plain dicts; ``out_of_range``: ``eval.out_of_range`` (None:
     as trained)."""
-    return EvalPolicy(ckpt_path, kind, threads, feedback, faults, out_of_range)
+    return EvalPolicy(ckpt_path, kind, threads, feedback, faults, out_of_range, ensemble_mode)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -398,7 +400,8 @@ def eval_key(cfg: DictConfig) -> str:
     ev = to_container(cfg.eval)
     for k in ("checkpoint", "workers", "progress", "figures", "video", "demo_dataset", "threads", "chunk_steps"):
         ev.pop(k, None)
-    for k, off in (("faults", []), ("scene_measures", False), ("ensemble", [])):  # keys added later, at their defaults: the key of
+    for k, off in (("faults", []), ("scene_measures", False), ("ensemble", []),
+                   ("ensemble_mode", "mean")):  # keys added later, at their defaults: the key of
         if ev.get(k) == off:  # an evaluation without them is the one it had before they existed
             ev.pop(k)
     blob = json.dumps({"eval": ev, "env": to_container(cfg.env)}, sort_keys=True)
@@ -427,7 +430,8 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
         experiment = policy_label(experiment, policy_name, kind)  # e.g. paper_cpu@policy(act): a row of its own
         if e.ensemble:  # eval.ensemble: the mean command of these checkpoints and eval.checkpoint's
             members, sizes, seeds = ensemble_members(e, ck, model_cfg, sizes, fb_over)
-            experiment, train_seed = f"{experiment}@ensemble({len(members)})", "+".join(str(x) for x in seeds)
+            mode = "" if e.ensemble_mode == "mean" else f",{e.ensemble_mode}"
+            experiment, train_seed = f"{experiment}@ensemble({len(members)}{mode})", "+".join(str(x) for x in seeds)
         if fb_over:  # another policy than the trained one: its own row in a report
             experiment = f"{experiment}@eval.feedback(" + ",".join(f"{k}={v:g}" for k, v in sorted(fb_over.items())) + ")"
         trained_range = checkpoint_out_of_range(ck)
@@ -451,7 +455,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
                              trial_major=False)
     policy_kw = dict(ckpt_path=members or ck_path, kind=str(e.policy), threads=int(e.threads), feedback=fb_over or None,
                      faults=[f.record() for f in faults] or None,
-                     out_of_range=out_of_range)
+                     out_of_range=out_of_range, ensemble_mode=str(e.ensemble_mode))
     # head-camera frames are kept for the first episode (CAE figure, video) and the first video_episodes
     n_img = max(int(e.video_episodes) if e.video else 0, 1 if (e.figures or e.video or e.arrays_per_condition > 0) else 0)
     keep_images = {schedule[i].index for i in range(min(len(schedule), n_img))}
@@ -466,7 +470,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     title = f"Success rate ({cfg.name}, policy={e.policy})"
     summary = {"name": cfg.name, "seed": int(cfg.seed), "policy": str(e.policy), "checkpoint": ck_path,
                # eval.ensemble: the members' checkpoints (eval.checkpoint's first; their training seeds: train_seed)
-               "ensemble": members,
+               "ensemble": members, "ensemble_mode": str(e.ensemble_mode) if members else None,
                "experiment": experiment if e.policy == "model" else f"{e.policy}-policy", "train_seed": train_seed,
                # the checkpoint's learning algorithm (the policy group: mtrnn | act | bc_rnn; null for a baseline)
                "policy_name": policy_name,
