@@ -227,8 +227,8 @@ class EvalConfig:
     #: chose one, else the final one) or "final"
     checkpoint_choice: str = "selected"
     #: more train runs (or checkpoint files) of ``checkpoint``'s experiment whose policies act with it as one
-    #: ensemble: each keeps its own recurrent state and the joint command is the mean of theirs (not in the
-    #: paper; labelled ``<experiment>@ensemble(<K>)``, its training seeds joined as ``0+1+2``)
+    #: ensemble: each keeps its own recurrent state and ``ensemble_mode`` makes the joint command of theirs
+    #: (not in the paper; labelled ``<experiment>@ensemble(<K>)``, its training seeds joined as ``0+1+2``)
     ensemble: list[str] = field(default_factory=list)
     #: how the ensemble's members' joint commands make its own: "mean" or "medoid" (the member nearest to all
     #: the others, so a split between two behaviours goes to the majority; row ``@ensemble(<K>,medoid)``)

@@ -1,8 +1,9 @@
 """An ensemble of trained policies acting as one (``eval.ensemble``; not in the paper, issue 18).
 
 The training seeds of one recipe differ more in closed loop than any two recipes measured here (e.g. 3/40
-to 17/40); each member's errors are partly its own, so the mean of their commands may stay nearer the
-demonstrated path than any one of them. Each step every member reads the same observation, advances its
+to 17/40); each member's errors are partly its own, so combining their commands might stay nearer the
+demonstrated path than any one of them (measured at ``paper_cpu``'s size: it does not, docs/results.md,
+"An ensemble of training seeds"). Each step every member reads the same observation, advances its
 own recurrent state and predicts a joint command; the ensemble sends the mean of the members' commands
 (``mode="mean"``) or the command of the medoid member, the one nearest to all the others (``"medoid"``: a
 majority where the members split between two behaviours, e.g. going home and stirring on, which the mean

@@ -428,7 +428,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
         experiment, train_seed, policy_name = checkpoint_identity(ck, experiment)
         kind = str(getattr(model_cfg, "attention_kind", "paper")) if attention else None
         experiment = policy_label(experiment, policy_name, kind)  # e.g. paper_cpu@policy(act): a row of its own
-        if e.ensemble:  # eval.ensemble: the mean command of these checkpoints and eval.checkpoint's
+        if e.ensemble:  # eval.ensemble: these checkpoints and eval.checkpoint's acting as one (eval.ensemble_mode)
             members, sizes, seeds = ensemble_members(e, ck, model_cfg, sizes, fb_over)
             mode = "" if e.ensemble_mode == "mean" else f",{e.ensemble_mode}"
             experiment, train_seed = f"{experiment}@ensemble({len(members)}{mode})", "+".join(str(x) for x in seeds)
