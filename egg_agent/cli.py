@@ -28,6 +28,7 @@ COMMANDS = {
     "train": ("egg_agent.commands.train", "train the CAEs, then the MTRNN policy, on sim demos or real logs"),
     "evaluate": ("egg_agent.commands.evaluate", "closed-loop rollouts of a trained policy; success table"),
     "report": ("egg_agent.commands.report", "aggregate runs (multi-seed, ablations) into tables and figures"),
+    "probe": ("egg_agent.commands.probe", "linear probes: do the policy's inputs carry the egg's doneness and the blade's place?"),
     "bench": ("egg_agent.commands.bench", "performance benchmarks; writes bench.json and a markdown table"),
     "demo": ("egg_agent.commands.demo", "the quickstart end to end: collect, train, evaluate policy/expert/random, report"),
 }

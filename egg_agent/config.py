@@ -28,6 +28,8 @@ MOTOR_TARGETS = ("action", "joint_angle")
 """Values of ``train.motor_target``."""
 LOGGERS = ("csv", "tensorboard")
 LOSS_WEIGHT_KEYS = ("motor", "torque", "tactile", "image", "image_whole", "image_trimmed")
+#: scene measures the `probe` command reads (egg_agent/analysis/probes.py: their widths)
+PROBE_TARGETS = ("doneness", "turner_tip")
 
 
 @dataclass
@@ -184,6 +186,9 @@ class CollectConfig:
     command_noise: float = 0.0
     #: step-to-step correlation of that perturbation (AR(1) per joint; 0: white)
     command_noise_corr: float = 0.9
+    #: also store the scene per step under "scene" (the egg's mean doneness, the pan's occluded fraction, the
+    #: blade tip's position): the targets of the `probe` command; one segmentation render more per step
+    scene_measures: bool = False
 
 
 @dataclass
@@ -300,6 +305,27 @@ class ReportConfig:
 
 
 @dataclass
+class ProbeConfig:
+    """``probe``: linear probes from the policy's inputs to the scene (:mod:`egg_agent.analysis.probes`): do the
+    CAE features (and torque, touch, joint angles) carry the egg's doneness and the blade's position, on
+    the demos' frames and on the policy's own?"""
+
+    #: a train run dir or checkpoint file: its CAEs encode the demo frames (as the deployed policy does)
+    checkpoint: Optional[str] = None
+    #: datasets collected with collect.scene_measures=true (the probes are fitted on them)
+    demos: list[str] = field(default_factory=list)
+    #: evaluate run dirs of that checkpoint with eval.scene_measures=true (the policy's own frames; may be empty)
+    rollouts: list[str] = field(default_factory=list)
+    #: scene measures to read: doneness (the egg's mean doneness) and/or turner_tip (the blade tip, x y z)
+    targets: list[str] = field(default_factory=lambda: ["doneness", "turner_tip"])
+    #: ridge regularisation (on standardised inputs) and the demos' episode-wise cross-validation folds
+    alpha: float = 1.0
+    folds: int = 4
+    #: a step shows a done egg where its true doneness is at least this (the probe's read of done eggs)
+    done_threshold: float = 0.95
+
+
+@dataclass
 class BenchPoliciesConfig:
     """``bench.by_policy``: the ``policy`` group's algorithms measured alike on the same synthetic data
     (:mod:`egg_agent.analysis.bench_policies`), each in its own child process."""
@@ -348,6 +374,7 @@ class EggConfig:
     collect: CollectConfig = field(default_factory=CollectConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     report: ReportConfig = field(default_factory=ReportConfig)
+    probe: ProbeConfig = field(default_factory=ProbeConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
 
 
@@ -431,6 +458,12 @@ def validate(cfg: DictConfig) -> None:
     for key in ("lr", "cae_lr"):
         _check(t[key] > 0, f"train.{key}", "a positive number", t[key])
     _check(t.logger in LOGGERS, "train.logger", f"one of {list(LOGGERS)}", t.logger)
+    pr = cfg.probe
+    for tg in pr.targets:
+        _check(tg in PROBE_TARGETS, "probe.targets", f"a subset of {list(PROBE_TARGETS)}", tg)
+    _check(pr.alpha > 0, "probe.alpha", "a positive number", pr.alpha)
+    _check(pr.folds >= 2, "probe.folds", "an integer >= 2", pr.folds)
+    _check(0 < pr.done_threshold <= 1, "probe.done_threshold", "a number in (0, 1]", pr.done_threshold)
     bc = cfg.bench
     _check(bc.cae_image_size >= 8 and bc.cae_image_size % 8 == 0, "bench.cae_image_size",
            "a positive multiple of 8", bc.cae_image_size)

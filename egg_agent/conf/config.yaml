@@ -36,7 +36,7 @@ hydra:
         kv_sep: "-"
         item_sep: "_"
         exclude_keys: [command, data.paths, data.eval_dirs, data.cache_dir, train.cae_from, train.resume,
-                       collect.out, collect.replay_from, eval.checkpoint, eval.ensemble, eval.demo_dataset, report.path,
+                       collect.out, collect.replay_from, eval.checkpoint, eval.ensemble, eval.demo_dataset, report.path, probe.checkpoint, probe.demos, probe.rollouts,
                        report.out]
   run:
     dir: outputs/${command}/${now:%Y-%m-%d_%H-%M-%S_%f}

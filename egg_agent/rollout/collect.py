@@ -9,6 +9,9 @@ open-loop replay, random smooth motion) into a dataset (docs/design.md, "Data sc
 3. :func:`~egg_agent.rollout.runner.run_schedule` plays the rest (``collect.workers`` processes); every
    complete episode is written at once (memory-mapped, atomically) with its metadata: ingredient, heat,
    trial, seed, mode, outcome, source "sim", and the actor's phase per step as ``"expert_phase"`` [T];
+   with ``collect.scene_measures`` also the scene per step under ``"scene"`` (:data:`SCENE_KEYS`: the egg's
+   mean doneness, the pan's occluded fraction, the blade tip's position), the targets of
+   :mod:`egg_agent.analysis.probes`;
 4. the summary: ``{"episodes", "success_rate", "dataset", "by_condition", ...}`` over the whole plan
    (resumed episodes included).
 
@@ -46,6 +49,10 @@ IMAGE_KEYS = (("observation", "image", "whole"), ("observation", "image", "trimm
 #: the keys of a collected step that the dataset keeps
 STEP_KEYS = ("observation", ("next", "done"), ("next", "terminated"), ("next", "truncated"), "action",
              ("actor", "phase"))
+#: ``collect.scene_measures``: the env's per-step scene entries (docs/sim.md, "Scene measures") and where an
+#: episode stores them: the state of the scene the step's observation shows
+SCENE_KEYS = {("info", "doneness"): ("scene", "doneness"), ("info", "pan_occlusion"): ("scene", "pan_occlusion"),
+              ("info", "turner_tip"): ("scene", "turner_tip")}
 
 
 def env_overrides_from(cfg_env) -> dict:
@@ -71,6 +78,9 @@ def episode_from_steps(steps, action_key="action"):
     """The schema's episode TensorDict [T] from the collected steps of one episode; ``action_key``: the
     entry stored as the ``"action"`` (DAgger: the expert's label ``("actor", "action")``)."""
     out = steps.select(*STEP_KEYS[:-1]).clone()
+    if ("info", "doneness") in steps.keys(True):  # collected with scene_measures
+        for src, dst in SCENE_KEYS.items():
+            out.set(dst, steps.get(src).to(torch.float32).clone())
     if action_key != "action":
         out.set("action", steps.get(action_key).clone())
     out.set("expert_phase", steps.get(("actor", "phase")).to(torch.int64).clone())
@@ -110,8 +120,9 @@ def replay_plan(source, ingredients: Sequence[str], heats: Sequence[float], tria
 def collect_plan(plan, out_dir, *, workers: int = 1, env_overrides: dict | None = None,
                  expert_cfg: dict | None = None, images: bool = True, show_progress: bool = True,
                  frames_per_worker: int = 32, random_duration=(180, 360), command_noise: float = 0.0,
-                 command_noise_corr: float = 0.9) -> dict:
-    """Run ``plan`` (skipping keys already in ``out_dir``) and write every episode; returns the summary."""
+                 command_noise_corr: float = 0.9, scene_measures: bool = False) -> dict:
+    """Run ``plan`` (skipping keys already in ``out_dir``) and write every episode; returns the summary.
+    ``scene_measures``: also store the scene per step (:data:`SCENE_KEYS`)."""
     from egg_agent.data.writer import EpisodeWriter
     from envs.config import EnvConfig
 
@@ -148,9 +159,10 @@ def collect_plan(plan, out_dir, *, workers: int = 1, env_overrides: dict | None 
                         last=f"{spec.key}:{'ok' if outcome.get('success') else ','.join(outcome.get('reasons', []))}")
 
     env_kwargs = dict(env_cfg=env_overrides, expert_cfg=dict(expert_cfg or {}), random_duration=tuple(random_duration),
-                      end_on_nonfinite=True, **noise)
+                      end_on_nonfinite=True, scene_measures=bool(scene_measures), **noise)
+    step_keys = (*STEP_KEYS, *SCENE_KEYS) if scene_measures else STEP_KEYS
     try:
-        run_schedule(todo, EpisodeAccumulator(lambda eid: STEP_KEYS, on_episode), env_kwargs=env_kwargs,
+        run_schedule(todo, EpisodeAccumulator(lambda eid: step_keys, on_episode), env_kwargs=env_kwargs,
                      workers=workers, frames_per_worker=frames_per_worker)
     except KeyboardInterrupt:
         bar.close()
@@ -206,4 +218,5 @@ def collect_dataset(cfg: DictConfig, out_dir: Path) -> dict:
     return collect_plan(plan, Path(out_dir), workers=c.workers, env_overrides=env_overrides_from(cfg.env),
                         expert_cfg=expert, images=c.images, show_progress=c.progress,
                         frames_per_worker=c.frames_per_worker, random_duration=tuple(c.random_duration),
-                        command_noise=c.command_noise, command_noise_corr=c.command_noise_corr)
+                        command_noise=c.command_noise, command_noise_corr=c.command_noise_corr,
+                        scene_measures=bool(c.scene_measures))
