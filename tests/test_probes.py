@@ -84,6 +84,18 @@ def test_probe_cli_on_demos_and_the_policys_rollouts(cli, scene_demos, tmp_path)
     # the blade tip is a smooth function of the joint angles: the motor probe reads it on held-out demos
     assert tip["motor"]["demo_r2"] > 0.9
     assert (r.run_dir / "probe.md").read_text().count("| image |") == 2
+    # what the MTRNN reads mixes its own prediction in (Eq. 10, image alpha 0.6 here); with alpha 0 it is the frame's
+    assert don["image"]["mtrnn_input_r2"] != pytest.approx(don["image"]["rollout_r2"], abs=1e-3)
+    ev0 = cli("evaluate", f"eval.checkpoint={ck}", *env, "eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=2",
+              "eval.progress=false", "eval.scene_measures=true", "eval.arrays_per_condition=2", "eval.figures=false",
+              "eval.feedback.image=0.0")
+    assert ev0.returncode == 0, ev0.stderr[-3000:]
+    r0 = cli("probe", f"probe.checkpoint={ck}", f"probe.demos=[{scene_demos / 'scene'}]", f"probe.rollouts=[{ev0.run_dir}]",
+             "probe.folds=2", "probe.targets=[doneness]")
+    assert r0.returncode == 0, r0.stderr[-3000:]
+    d0 = r0.summary["probe"]["doneness"]["image"]
+    assert set(r0.summary["probe"]) == {"doneness"}
+    assert d0["mtrnn_input_r2"] == pytest.approx(d0["rollout_r2"], abs=1e-4)
 
     def err(*args):
         bad = cli("probe", f"probe.checkpoint={ck}", *args)

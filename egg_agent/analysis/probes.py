@@ -10,8 +10,8 @@ in the demos, ``eval.scene_measures`` in the rollouts), scored
 - on the policy's own rollouts, the probe fitted on all demos: R², the mean error, and the read of a done
   egg (the mean prediction where the true doneness is at least ``probe.done_threshold``) beside the
   demos' read of their own done eggs: whether an egg the policy stirred looks done to its features;
-- on what the MTRNN reads at those steps (the image slice of ``("mtrnn", "input")``, Eq. 10's mix of its own
-  prediction and the frame's features): how much of that the model receives.
+- on what the MTRNN reads at those steps (the image slice of x_IO, Eq. 10's mix of its own prediction and
+  the frame's features): how much of that the model receives.
 
 R² is ``1 - SS_res / SS_tot`` per target dimension (mean over dimensions), ``SS_tot`` about the scored
 set's own mean, so a probe that predicts a constant scores <= 0.
@@ -84,7 +84,8 @@ def cross_validated(Xs: list[np.ndarray], Ys: list[np.ndarray], folds: int, alph
 
 # -- the episodes -----------------------------------------------------------------------------------
 def _encoders(checkpoint: str):
-    """The checkpoint's deployed CAE encoders (the features the policy computes), its views and IO layout."""
+    """The checkpoint's deployed CAE encoders (the features the policy computes), its views, IO layout and
+    image feedback rate (Eq. 10's alpha)."""
     from egg_agent.policy.cae import DeployedEncoders
     from egg_agent.policy.io import io_layout
     from egg_agent.policy.model import load_policy_checkpoint
@@ -94,7 +95,7 @@ def _encoders(checkpoint: str):
     _, model, model_cfg, _ = load_policy_checkpoint(ckpt_io.load(path), inference=False)  # a one-line error if unreadable
     views = [v for v in ("whole", "trimmed") if f"image_{v}" in model_cfg.modalities]
     enc = DeployedEncoders({v: model.caes[v] for v in views}, mode=model_cfg.inference_weights) if views else None
-    return path, enc, views, io_layout(model_cfg)
+    return path, enc, views, io_layout(model_cfg), float(model_cfg.feedback.image)
 
 
 @torch.no_grad()
@@ -129,15 +130,20 @@ def demo_episodes(paths: list[str], encoders, views: list[str], chunk: int = 256
     return out
 
 
-def rollout_episodes(dirs: list[str], layout) -> list[dict]:
+def rollout_episodes(dirs: list[str], layout, alpha_image: float) -> list[dict]:
     """The saved per-step arrays of evaluate runs (``episodes.jsonl`` → ``arrays``), each with
-    :data:`MTRNN_INPUT`: the image slice of the MTRNN's input where it was recorded."""
+    :data:`MTRNN_INPUT` where the MTRNN's input T[t] and output y_IO were recorded: the image slice of what the
+    cell read, x_IO[t] = alpha y_IO[t-1] + (1 - alpha) T[t] (Eq. 10; x_IO[0] = T[0]), alpha the run's image
+    feedback rate (its ``summary.json`` → ``feedback``, else ``alpha_image``: the checkpoint's)."""
     image = [(a, b) for m, a, b in layout if m.startswith("image_")]
     out = []
     for d in dirs:
         rec_path = Path(d) / "episodes.jsonl"
         if not rec_path.is_file():
             raise DataError(f"{d}: not an evaluate run dir (no episodes.jsonl)")
+        summary = Path(d) / "summary.json"
+        alpha = float(((json.loads(summary.read_text()) if summary.is_file() else {}).get("feedback") or {})
+                      .get("image", alpha_image))
         for line in rec_path.read_text().splitlines():
             rec = json.loads(line)
             if not rec.get("arrays"):
@@ -146,9 +152,13 @@ def rollout_episodes(dirs: list[str], layout) -> list[dict]:
                 if "doneness" not in z.files:
                     raise DataError(f"{Path(d) / rec['arrays']}: no scene measures (evaluate with eval.scene_measures=true)")
                 ep = {k: np.asarray(z[k], np.float64).reshape(len(z[k]), -1) for k in z.files
-                      if k in DEMO_KEYS or k.startswith("feature_") or k == "input"}
-            if "input" in ep and image:
-                ep[MTRNN_INPUT] = np.concatenate([ep["input"][:, a:b] for a, b in image], 1)
+                      if k in DEMO_KEYS or k.startswith("feature_") or k in ("input", "y_io")}
+            if "input" in ep and "y_io" in ep and image:
+                t_in = np.concatenate([ep["input"][:, a:b] for a, b in image], 1)
+                y = np.concatenate([ep["y_io"][:, a:b] for a, b in image], 1)
+                x = t_in.copy()
+                x[1:] = alpha * y[:-1] + (1.0 - alpha) * t_in[1:]
+                ep[MTRNN_INPUT] = x
             out.append(ep)
     return out
 
@@ -220,9 +230,9 @@ def run_probe(cfg, run_dir: Path) -> dict:
         raise ConfigError("probe.checkpoint: expected a train run dir or checkpoint file (its CAEs encode the demos), got null")
     if not p.demos:
         raise ConfigError("probe.demos: expected datasets collected with collect.scene_measures=true, got []")
-    path, enc, views, layout = _encoders(str(p.checkpoint))
+    path, enc, views, layout, alpha_image = _encoders(str(p.checkpoint))
     demos = demo_episodes([str(d) for d in p.demos], enc, views)
-    rollouts = rollout_episodes([str(d) for d in p.rollouts], layout)
+    rollouts = rollout_episodes([str(d) for d in p.rollouts], layout, alpha_image)
     if p.rollouts and not rollouts:
         raise DataError(f"probe.rollouts: no saved episode arrays in {list(p.rollouts)} (evaluate with eval.arrays_per_condition > 0)")
     table = probe_table(demos, rollouts, list(p.targets), views, float(p.alpha), int(p.folds), float(p.done_threshold))
