@@ -106,6 +106,12 @@ class TrainConfig:
     #: tactile, image (both views) or image_whole / image_trimmed, values >= 0 (e.g. {image: 0.1}: eipl's
     #: weighting, so 50 image dims do not outweigh 7 joints)
     loss_weights: dict[str, float] = field(default_factory=dict)
+    #: per-step weights of Eq. 11 by the scripted expert's phase (not in the paper; {} = all 1): keys from
+    #: envs.expert.PHASES (approach rim stir flip return hold), values >= 0; the prediction made at step t is
+    #: weighted by the expert's phase at t, and the loss is the weighted mean. E.g. {return: 10}: the exit
+    #: (~10 of a demo's ~340 steps) weighs as much as ~100 steps of stirring. Sim demos only (their
+    #: "expert_phase"); the mtrnn stage only
+    phase_weights: dict[str, float] = field(default_factory=dict)
     #: clip the global gradient norm (0 = off)
     grad_clip: float = 0.0
     #: hold at the end (not in the paper; 0 = off): every demo is extended by this many steps that repeat its
@@ -469,6 +475,13 @@ def validate(cfg: DictConfig) -> None:
            "a positive multiple of 8", bc.cae_image_size)
     _check(bc.cae_batch >= 2, "bench.cae_batch", "an integer >= 2 (the latent batch norm)", bc.cae_batch)
     _check(bc.cae_steps >= 1, "bench.cae_steps", "a positive integer", bc.cae_steps)
+    from envs.expert import PHASES
+
+    for k, v in (t.phase_weights or {}).items():
+        _check(k in PHASES, "train.phase_weights", f"keys from {list(PHASES)}", k)
+        _check(v >= 0, f"train.phase_weights.{k}", "a number >= 0", v)
+    _check(not (t.phase_weights and "dagger" in t.stages and t.dagger.rounds > 0), "train.phase_weights",
+           "{} with train.dagger (the mtrnn stage's demos only, for now)", dict(t.phase_weights or {}))
     _check(t.end_hold_steps >= 0, "train.end_hold_steps", "an integer >= 0 (0 = off)", t.end_hold_steps)
     for k, v in (t.loss_weights or {}).items():
         _check(k in LOSS_WEIGHT_KEYS, "train.loss_weights", f"keys from {list(LOSS_WEIGHT_KEYS)}", k)
@@ -525,7 +538,8 @@ def validate(cfg: DictConfig) -> None:
     validate_policy(cfg.policy)
     if cfg.policy.name != "mtrnn":  # options of the MTRNN's training loop that the other policies' loop lacks
         for key, on in (("modality_dropout", bool(t.modality_dropout)), ("input_noise_by_modality", bool(t.input_noise_by_modality)),
-                        ("loss_weights", bool(t.loss_weights)), ("val_fraction", t.val_fraction > 0),
+                        ("loss_weights", bool(t.loss_weights)), ("phase_weights", bool(t.phase_weights)),
+                        ("val_fraction", t.val_fraction > 0),
                         ("weight_decay", t.weight_decay > 0)):
             _check(not on, f"train.{key}", f"its default with policy={cfg.policy.name} (an MTRNN-only option; "
                    f"policy.{cfg.policy.name} has its own weight_decay)" if key == "weight_decay" else

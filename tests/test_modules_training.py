@@ -111,3 +111,34 @@ def test_loss_weights_scale_the_modalities_errors():
     torch.testing.assert_close(loss, others)
     fast, _ = mtrnn_loss(cell, T, None, "fast", weights=w)
     torch.testing.assert_close(fast, loss)
+
+
+def test_step_weights_weigh_each_prediction_by_its_step():
+    """``train.phase_weights``' per-step weights: all 1 give Eq. 11's loss; the loss is the weighted mean of
+    the prediction errors, a step of weight 0 leaves it unchanged whatever its target; with dim weights too."""
+    cell = _cell()
+    torch.manual_seed(2)
+    T = torch.rand(2, 7, cell.io_dim) * 1.6 - 0.8
+    mask = torch.ones(2, 7, dtype=torch.bool)
+    mask[1, 5:] = False
+    plain, per = mtrnn_loss(cell, T, mask, "plain")
+    ones, per1 = mtrnn_loss(cell, T, mask, "plain", step_weights=torch.ones(2, 7))
+    torch.testing.assert_close(ones, plain)
+    assert torch.equal(per1["total"], per["total"])
+    w = torch.tensor([[1.0, 3.0, 0.0, 1.0, 2.0, 1.0, 9.0], [0.5, 1.0, 1.0, 4.0, 1.0, 7.0, 7.0]])
+    loss, _ = mtrnn_loss(cell, T, mask, "plain", step_weights=w)
+    with torch.no_grad():
+        from egg_agent.policy.mtrnn import plain_sequence
+
+        y = plain_sequence(cell, T)
+    e = (y[:, :-1] - T[:, 1:]).pow(2).mean(-1)  # the error of the prediction made at step t-1, per step
+    valid = (mask[:, 1:] & mask[:, :-1]).float()
+    ww = w[:, :-1] * valid
+    torch.testing.assert_close(loss, (e * ww).sum() / ww.sum())
+    T2 = T.clone()
+    T2[0, 3] += 0.5  # the target of the prediction made at step 2, whose weight is 0
+    moved, _ = mtrnn_loss(cell, T2, mask, "plain", step_weights=w, inputs=T)
+    torch.testing.assert_close(moved, loss)
+    dims = torch.rand(cell.io_dim)
+    both, _ = mtrnn_loss(cell, T, mask, "fast", step_weights=w, weights=dims)
+    torch.testing.assert_close(both, ((y[:, :-1] - T[:, 1:]).pow(2) * dims).mean(-1).mul(ww).sum() / ww.sum())

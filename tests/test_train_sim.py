@@ -33,6 +33,12 @@ def test_train_on_auto_collected_demos(cli, tmp_path):
     again = cli(*ARGS, "seed=1", f"train.cae_batch_size={frames - 1}")
     assert again.returncode == 0, again.stderr[-3000:]
     assert "1 episodes" in again.stderr and len(list((tmp_path / "outputs" / "datasets").glob("demos-*"))) == 1
+    # train.phase_weights: the demos' expert phases weigh the steps (the same seed trains otherwise the same)
+    weighted = cli(*ARGS, "+train.phase_weights={return:10.0,rim:0.0}")
+    assert weighted.returncode == 0, weighted.stderr[-3000:]
+    assert weighted.summary["final_loss"]["mtrnn"] != s["final_loss"]["mtrnn"]
+    bad = cli(*ARGS, "+train.phase_weights={exit:2.0}")
+    assert bad.returncode == 2 and "train.phase_weights" in bad.stderr.strip().splitlines()[-1]
     one = cli(*ARGS, f"train.cae_frame_stride={frames}")  # one frame per CAE epoch: a config error, no traceback
     assert one.returncode == 2 and "Traceback" not in one.stderr
     assert "train.cae_frame_stride" in one.stderr.strip().splitlines()[-1]

@@ -45,7 +45,8 @@ def mtrnn_predict(mtrnn, t_seq: torch.Tensor, impl: str = "fast") -> torch.Tenso
 
 
 def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, impl: str = "fast",
-               inputs: torch.Tensor | None = None, weights: torch.Tensor | None = None):
+               inputs: torch.Tensor | None = None, weights: torch.Tensor | None = None,
+               step_weights: torch.Tensor | None = None):
     """Eq. 11 over a batch of sequences.
 
     Args:
@@ -58,6 +59,9 @@ def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, imp
         weights: per-IO-dimension weights [D] of the squared errors (``train.loss_weights``; eipl weighs
             image features 0.1 against joints 1.0); the loss is then sum_d w_d SSE_d / (n D). None = Eq. 11
             (all 1). The reported per-modality errors stay unweighted.
+        step_weights: per-step weights [B, T] of the predictions (``train.phase_weights``): the error of
+            y_IO[t-1] against T[t] is weighted by ``step_weights[:, t-1]``, and the loss is the weighted mean
+            sum_t w_t sum_d w_d e^2 / (sum_t w_t D) over valid steps. None = all 1.
 
     Returns:
         ``(loss, per_modality)``: the differentiable mean squared error over valid elements, and a dict of
@@ -77,6 +81,14 @@ def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, imp
     per_dim = _NextStepSSE.apply(y, t_seq, valid)
     per = modality_means(per_dim, n_valid, cell.layout)
     loss = per["total"]
+    if step_weights is not None:
+        w = step_weights.reshape(t_seq.shape[:2])[:, :-1].to(y.dtype)
+        if valid is not None:
+            w = w * valid.to(y.dtype)
+        e2 = (y[:, :-1] - t_seq[:, 1:]).pow(2)
+        if weights is not None:
+            e2 = e2 * weights.to(y.dtype)
+        return (e2.sum(-1) * w).sum() / (w.sum().clamp_min(1e-12) * y.shape[-1]), {k: v.detach() for k, v in per.items()}
     if weights is not None:
         n = torch.as_tensor(n_valid, dtype=per_dim.dtype).clamp_min(1.0)
         loss = (per_dim * weights.to(per_dim.dtype)).sum() / (n * per_dim.shape[-1])

@@ -319,7 +319,8 @@ class Trainer:
             mask = mask & ~val
             note(f"validation: the last {t.val_fraction:g} of every training episode ({int(val.sum())} of "
                  f"{int(val.sum() + mask.sum())} steps) is left out of training; early stopping on its next-step error")
-        self.fit_mtrnn("mtrnn", T, target, mask, opt, start, t.mtrnn_epochs, val=(T, target, val) if val is not None else None)
+        self.fit_mtrnn("mtrnn", T, target, mask, opt, start, t.mtrnn_epochs, val=(T, target, val) if val is not None else None,
+                       step_weights=self.phase_step_weights(mask.shape))
         if val is not None:  # early stopping: the weights of the best validation epoch
             self.model.mtrnn.load_state_dict({k[len("mtrnn."):]: v for k, v in self.val_best.items()})
             b = self.history["validation_best"]
@@ -328,11 +329,12 @@ class Trainer:
         self.done.append("mtrnn")
 
     def fit_mtrnn(self, stage: str, T, target, mask, opt, start: int, epochs: int, offset: int = 0,
-                  val=None) -> None:
+                  val=None, step_weights: torch.Tensor | None = None) -> None:
         """BPTT epochs ``start..epochs`` of Eq. 11 on the padded sequences (inputs ``T``, ``target``, ``mask``),
         logged and checkpointed as ``stage`` (``offset``: epochs done before, for the log's step axis).
         ``val``: ``(T, target, window)`` of ``train.val_fraction`` (the window's steps are not in ``mask``):
-        its next-step error every ``train.val_every`` epochs, the best weights kept in :attr:`val_best`."""
+        its next-step error every ``train.val_every`` epochs, the best weights kept in :attr:`val_best`.
+        ``step_weights``: per-step weights [B, L] of the predictions (:meth:`phase_step_weights`)."""
         t, d = self.cfg.train, self.cfg.data
         D = T.shape[-1]
         impl = "fast" if t.fused else "plain"
@@ -345,17 +347,20 @@ class Trainer:
         bar = progress(epochs - start, stage, t.progress)
         self.model.mtrnn.train()
         both_seq = torch.cat([T, target], -1)  # inputs and targets sliced together into minibatches
+        if step_weights is not None:  # ... and the step weights, as one more column
+            both_seq = torch.cat([both_seq, step_weights.to(both_seq.dtype).unsqueeze(-1)], -1)
         weights = self.loss_weights()
         sigma = self.input_noise()
         for epoch in range(start, epochs):
             sums, n = {}, 0
             for both, mb in self.batches(both_seq, mask, batch):
-                xb, tb = both[..., :D], both[..., D:]
+                xb, tb = both[..., :D], both[..., D:2 * D]
+                wb = both[..., 2 * D] if step_weights is not None else None
                 if sigma is not None:  # inputs only: the targets stay clean
                     xb = xb + sigma * torch.randn(xb.shape, generator=self.gen)
                 if drop:  # masked-modality training: whole modalities of a sequence's inputs dropped
                     xb, _ = drop_modalities(xb, layout, drop, self.gen)
-                loss, per = mtrnn_loss(self.model.mtrnn, tb, mb, impl=impl, inputs=xb, weights=weights)
+                loss, per = mtrnn_loss(self.model.mtrnn, tb, mb, impl=impl, inputs=xb, weights=weights, step_weights=wb)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if t.grad_clip > 0:
@@ -509,6 +514,27 @@ class Trainer:
             self.keep_copy(path, "best.pt")
         note(f"select: {stage} epoch {epoch}: validation success {rate:.0%} (bad particles {bad:.1f}); "
              f"best {best['success_rate'][-1]:.0%} at epoch {best['epoch'][-1]:.0f}")
+
+    def phase_step_weights(self, shape) -> torch.Tensor | None:
+        """``train.phase_weights`` as per-step weights [B, L] of the demos' padded sequences (the expert's
+        phase at each step; the held steps of ``train.end_hold_steps`` take their episode's last step's); None
+        where none is set."""
+        w = {str(k): float(v) for k, v in (self.cfg.train.phase_weights or {}).items()}
+        if not w:
+            return None
+        from envs.expert import PHASES
+
+        if not self.ds.has_key("expert_phase"):
+            raise ConfigError(f"train.phase_weights: the demos in {self.ds.root} have no expert_phase (sim demos "
+                              "of `collect` have; real logs do not)")
+        td, mask = self.ds.padded_episodes(keys=["expert_phase"])
+        table = torch.tensor([w.get(name, 1.0) for name in PHASES])
+        steps = table[td.get("expert_phase").clamp(0, len(PHASES) - 1)] * mask
+        out = torch.zeros(shape)
+        for b, n in enumerate(mask.sum(1).tolist()):
+            out[b, :n] = steps[b, :n]
+            out[b, n:] = steps[b, n - 1]
+        return out
 
     def loss_weights(self) -> torch.Tensor | None:
         """``train.loss_weights`` as a per-IO-dimension vector [D] (None: none set, Eq. 11 as written)."""
