@@ -329,6 +329,8 @@ class ProbeConfig:
     folds: int = 4
     #: a step shows a done egg where its true doneness is at least this (the probe's read of done eggs)
     done_threshold: float = 0.95
+    #: the by-ending means (how an episode ended: home, timeout, ...) are over its last this many steps
+    end_steps: int = 20
 
 
 @dataclass
@@ -469,6 +471,7 @@ def validate(cfg: DictConfig) -> None:
         _check(tg in PROBE_TARGETS, "probe.targets", f"a subset of {list(PROBE_TARGETS)}", tg)
     _check(pr.alpha > 0, "probe.alpha", "a positive number", pr.alpha)
     _check(pr.folds >= 2, "probe.folds", "an integer >= 2", pr.folds)
+    _check(pr.end_steps >= 1, "probe.end_steps", "a positive integer", pr.end_steps)
     _check(0 < pr.done_threshold <= 1, "probe.done_threshold", "a number in (0, 1]", pr.done_threshold)
     bc = cfg.bench
     _check(bc.cae_image_size >= 8 and bc.cae_image_size % 8 == 0, "bench.cae_image_size",

@@ -84,6 +84,18 @@ def test_probe_cli_on_demos_and_the_policys_rollouts(cli, scene_demos, tmp_path)
     # the blade tip is a smooth function of the joint angles: the motor probe reads it on held-out demos
     assert tip["motor"]["demo_r2"] > 0.9
     assert (r.run_dir / "probe.md").read_text().count("| image |") == 2
+    # by how the episodes ended: the records' ends, the demos' outcomes; the true doneness of their last steps
+    ends = {}
+    for x in recs:
+        ends[x["end"]] = ends.get(x["end"], 0) + 1
+    assert {k: v["episodes"] for k, v in don["image"]["rollout_end"].items()} == ends
+    assert sum(v["episodes"] for v in don["motor"]["demo_end"].values()) == 4
+    last = {}
+    for i in range(4):
+        d = ds.load_episode(i, with_features=False).get(("scene", "doneness"))[-20:, 0].mean().item()
+        last.setdefault(ds.episodes[i]["outcome"]["end"], []).append(d)
+    assert {k: v["doneness"] for k, v in don["image"]["demo_end"].items()} == pytest.approx(
+        {k: float(np.mean(v)) for k, v in last.items()}, abs=1e-3)
     # what the MTRNN reads mixes its own prediction in (Eq. 10, image alpha 0.6 here); with alpha 0 it is the frame's
     assert don["image"]["mtrnn_input_r2"] != pytest.approx(don["image"]["rollout_r2"], abs=1e-3)
     ev0 = cli("evaluate", f"eval.checkpoint={ck}", *env, "eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=2",

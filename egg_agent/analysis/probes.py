@@ -9,7 +9,8 @@ in the demos, ``eval.scene_measures`` in the rollouts), scored
   frames the policy was trained on;
 - on the policy's own rollouts, the probe fitted on all demos: R², the mean error, and the read of a done
   egg (the mean prediction where the true doneness is at least ``probe.done_threshold``) beside the
-  demos' read of their own done eggs: whether an egg the policy stirred looks done to its features;
+  demos' read of their own done eggs: whether an egg the policy stirred looks done to its features; and,
+  per way of ending (home, timeout, ...), the true doneness and the read over the last steps;
 - on what the MTRNN reads at those steps (the image slice of x_IO, Eq. 10's mix of its own prediction and
   the frame's features): how much of that the model receives.
 
@@ -39,6 +40,7 @@ DEMO_KEYS = {"joint_angle": ("observation", "joint_angle"), "joint_torque": ("ob
              "tactile": ("observation", "tactile"), "doneness": ("scene", "doneness"),
              "turner_tip": ("scene", "turner_tip")}
 MTRNN_INPUT = "mtrnn_input"
+END = "_end"  # how a rollout ended (its record's "end")
 
 
 # -- the regression ---------------------------------------------------------------------------------
@@ -114,6 +116,7 @@ def demo_episodes(paths: list[str], encoders, views: list[str], chunk: int = 256
         for i in range(len(ds)):
             td = ds.load_episode(i, with_features=False)
             ep = {name: td.get(key).numpy().astype(np.float64).reshape(td.batch_size[0], -1) for name, key in DEMO_KEYS.items()}
+            ep[END] = str((ds.episodes[i].get("outcome") or {}).get("end"))
             if views:
                 imgs = {v: td.get(("observation", "image", v)) for v in views}
                 feats = {v: [] for v in views}
@@ -159,6 +162,7 @@ def rollout_episodes(dirs: list[str], layout, alpha_image: float) -> list[dict]:
                 x = t_in.copy()
                 x[1:] = alpha * y[:-1] + (1.0 - alpha) * t_in[1:]
                 ep[MTRNN_INPUT] = x
+            ep[END] = str(rec.get("end"))
             out.append(ep)
     return out
 
@@ -168,9 +172,23 @@ def _x(ep: dict, inputs: tuple[str, ...]) -> np.ndarray:
 
 
 # -- the probe --------------------------------------------------------------------------------------
+def _end_means(eps: list[dict], preds: list[np.ndarray], end_steps: int) -> dict:
+    """Per way of ending: the episodes, and the means over their last ``end_steps`` steps of the true doneness
+    and of the probe's read (what the policy saw as it went home, ran out of time, ...)."""
+    out: dict = {}
+    for ep, p in zip(eps, preds):
+        d = out.setdefault(ep[END], {"episodes": 0, "doneness": [], "read": []})
+        d["episodes"] += 1
+        d["doneness"].append(float(ep["doneness"][-end_steps:, 0].mean()))
+        d["read"].append(float(p[-end_steps:, 0].mean()))
+    return {k: {"episodes": v["episodes"], "doneness": round(float(np.mean(v["doneness"])), 4),
+                "read": round(float(np.mean(v["read"])), 4)} for k, v in sorted(out.items())}
+
+
 def probe_table(demos: list[dict], rollouts: list[dict], targets: list[str], views: list[str], alpha: float,
-                folds: int, done_threshold: float) -> dict:
-    """``{target: {input set: {demo_r2, rollout_r2, rollout_bias, mtrnn_input_r2, ...done_read...}}}``."""
+                folds: int, done_threshold: float, end_steps: int = 20) -> dict:
+    """``{target: {input set: {demo_r2, rollout_r2, rollout_bias, mtrnn_input_r2, ...done_read..., demo_end,
+    rollout_end}}}``; ``*_end`` (doneness only): :func:`_end_means` over the last ``end_steps`` steps."""
     sets = {name: tuple(k for k in keys if not k.startswith("feature_") or k[len("feature_"):] in views)
             for name, keys in INPUT_SETS.items()}
     sets = {k: v for k, v in sets.items() if v}
@@ -181,20 +199,24 @@ def probe_table(demos: list[dict], rollouts: list[dict], targets: list[str], vie
         row = {}
         for name, keys in sets.items():
             Xd = [_x(ep, keys) for ep in demos]
-            cv = np.concatenate(cross_validated(Xd, Yd, folds, alpha))
+            cv_eps = cross_validated(Xd, Yd, folds, alpha)
+            cv = np.concatenate(cv_eps)
             Y = np.concatenate(Yd)
             cell = {"demo_r2": round(r2(Y, cv), 4)}
             if tg == "doneness":
                 cell["demo_done_read"] = round(float(cv[ydone].mean()), 4) if ydone.any() else None
+                cell["demo_end"] = _end_means(demos, cv_eps, end_steps)
             if rollouts:
                 fit = ridge_fit(np.concatenate(Xd), Y, alpha)
                 Yr = np.concatenate([ep[tg] for ep in rollouts])
-                Pr = ridge_predict(fit, np.concatenate([_x(ep, keys) for ep in rollouts]))
+                Pr_eps = [ridge_predict(fit, _x(ep, keys)) for ep in rollouts]
+                Pr = np.concatenate(Pr_eps)
                 cell["rollout_r2"] = round(r2(Yr, Pr), 4)
                 cell["rollout_bias"] = round(float((Pr - Yr).mean()), 4)
                 rdone = np.concatenate([ep["doneness"] for ep in rollouts])[:, 0] >= done_threshold
                 if tg == "doneness":
                     cell["rollout_done_read"] = round(float(Pr[rdone].mean()), 4) if rdone.any() else None
+                    cell["rollout_end"] = _end_means(rollouts, Pr_eps, end_steps)
                 if name == "image" and all(MTRNN_INPUT in ep for ep in rollouts):
                     Pm = ridge_predict(fit, np.concatenate([ep[MTRNN_INPUT] for ep in rollouts]))
                     cell["mtrnn_input_r2"] = round(r2(Yr, Pm), 4)
@@ -212,12 +234,20 @@ COLUMNS = (("demo_r2", "R² demos (CV)"), ("rollout_r2", "R² policy's rollouts"
 
 def table_markdown(table: dict) -> str:
     lines = []
+    cell = table.get("doneness", {}).get("image", {})
+    if "demo_end" in cell:
+        ends = [("demos", k, v) for k, v in cell["demo_end"].items()]
+        ends += [("rollouts", k, v) for k, v in cell.get("rollout_end", {}).items()]
+        lines += ["**doneness over the last steps of an episode, by how it ended (image probe)**", "",
+                  "| episodes | end | n | true doneness | image probe reads |", "|---|---|---:|---:|---:|"]
+        lines += [f"| {w} | {k} | {v['episodes']} | {v['doneness']:.3f} | {v['read']:.3f} |" for w, k, v in ends]
+        lines.append("")
     for tg, row in table.items():
         cols = [(k, h) for k, h in COLUMNS if any(k in c for c in row.values())]
         lines += [f"**{tg}**", "", "| input | " + " | ".join(h for _, h in cols) + " |",
                   "|---|" + "---:|" * len(cols)]
-        for name, cell in row.items():
-            vals = ["—" if cell.get(k) is None else f"{cell[k]:.3f}" for k, _ in cols]
+        for name, c in row.items():
+            vals = ["—" if c.get(k) is None else f"{c[k]:.3f}" for k, _ in cols]
             lines.append(f"| {name} | " + " | ".join(vals) + " |")
         lines.append("")
     return "\n".join(lines)
@@ -235,7 +265,8 @@ def run_probe(cfg, run_dir: Path) -> dict:
     rollouts = rollout_episodes([str(d) for d in p.rollouts], layout, alpha_image)
     if p.rollouts and not rollouts:
         raise DataError(f"probe.rollouts: no saved episode arrays in {list(p.rollouts)} (evaluate with eval.arrays_per_condition > 0)")
-    table = probe_table(demos, rollouts, list(p.targets), views, float(p.alpha), int(p.folds), float(p.done_threshold))
+    table = probe_table(demos, rollouts, list(p.targets), views, float(p.alpha), int(p.folds), float(p.done_threshold),
+                        int(p.end_steps))
     run_dir.mkdir(parents=True, exist_ok=True)
     md = table_markdown(table)
     write_text(run_dir / "probe.md", md)
@@ -245,4 +276,5 @@ def run_probe(cfg, run_dir: Path) -> dict:
             "demos": {"paths": [str(d) for d in p.demos], "episodes": len(demos), "steps": int(sum(len(e["doneness"]) for e in demos))},
             "rollouts": {"paths": [str(d) for d in p.rollouts], "episodes": len(rollouts),
                          "steps": int(sum(len(e["doneness"]) for e in rollouts)), "done_steps": n_done},
-            "alpha": float(p.alpha), "folds": int(p.folds), "done_threshold": float(p.done_threshold)}
+            "alpha": float(p.alpha), "folds": int(p.folds), "done_threshold": float(p.done_threshold),
+            "end_steps": int(p.end_steps)}
