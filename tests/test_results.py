@@ -43,6 +43,11 @@ def test_results_table_pools_a_seeds_parts_and_writes_the_block(tmp_path, cli):
     r = cli("report", str(tmp_path / "results"), f"report.results_md={md}")
     assert r.returncode == 0, r.stderr[-2000:]
     assert results_block(md) == table and md.read_text().endswith("\n\nrest\n")
+    probes = tmp_path / "results" / "x-probe"  # a probe summary beside the rows: no row of its own, nor in one
+    probes.mkdir()
+    (probes / "probe.json").write_text(json.dumps({"probe": {"doneness": {}}, "demos": {}}))
+    (row / "probe.json").write_text(json.dumps({"probe": {"doneness": {}}, "demos": {}}))
+    assert results_table(tmp_path / "results") == table
     (row / "bad.json").write_text("{}")
     with pytest.raises(DataError, match="bad.json: neither an evaluate summary"):
         results_table(tmp_path / "results")

@@ -41,6 +41,8 @@ def load_rows(results_dir: Path) -> list[dict]:
             except ValueError as err:
                 raise DataError(f"{f}: not a JSON summary ({err})") from None
             kind = summary_kind(s)
+            if kind == "probe":  # a `probe` summary: cited in docs/results.md, not a row of the table
+                continue
             if kind is None:
                 raise DataError(f"{f}: neither an evaluate summary (success_rate, episodes) nor a train summary "
                                 "with next_step_mse")
@@ -58,11 +60,14 @@ def load_rows(results_dir: Path) -> list[dict]:
 
 def summary_kind(s: dict) -> str | None:
     """``"evaluate"`` (closed-loop success), ``"next_step"`` (a train summary with ``next_step_mse``: the
-    real logs' open-loop prediction error), or None."""
+    real logs' open-loop prediction error), ``"probe"`` (a ``probe`` summary, kept beside the rows it
+    explains and left out of the tables), or None."""
     if isinstance(s, dict) and "success_rate" in s and "episodes" in s:
         return "evaluate"
     if isinstance(s, dict) and isinstance(s.get("next_step_mse"), dict):
         return "next_step"
+    if isinstance(s, dict) and isinstance(s.get("probe"), dict):
+        return "probe"
     return None
 
 
