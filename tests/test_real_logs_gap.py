@@ -97,7 +97,8 @@ def test_out_of_range_setting_is_checked():
         dataset_from_config(DataConfig(eval_dirs=["/nonexistent"], out_of_range="clip"), "eval")
 
 
-CLIPPED_RUNGS = ("dagger_cpu", "dagger_select_cpu", "select_cpu", "dart_cpu", "dart_hold_cpu", "image_weight_cpu")
+CLIPPED_RUNGS = ("dagger_cpu", "dagger_select_cpu", "select_cpu", "dart_cpu", "dart_hold_cpu", "image_weight_cpu",
+                 "exit_weight_cpu")
 
 
 def test_only_real_logs_and_the_clipped_rungs_clip():
@@ -159,9 +160,9 @@ def test_input_noise_by_modality_perturbs_only_the_named_modalities(tmp_path, mo
                   "+train.input_noise_by_modality={torque:0.5,image:0.2}")
     seen, loss = [], trainer_mod.mtrnn_loss
 
-    def spy(mtrnn, t_seq, mask=None, impl="fast", inputs=None, weights=None):
+    def spy(mtrnn, t_seq, mask=None, impl="fast", inputs=None, weights=None, step_weights=None):
         seen.append((t_seq.clone(), inputs.clone()))
-        return loss(mtrnn, t_seq, mask, impl=impl, inputs=inputs, weights=weights)
+        return loss(mtrnn, t_seq, mask, impl=impl, inputs=inputs, weights=weights, step_weights=step_weights)
 
     monkeypatch.setattr(trainer_mod, "mtrnn_loss", spy)
     tr.stage_mtrnn()
