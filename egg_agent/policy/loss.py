@@ -78,17 +78,17 @@ def mtrnn_loss(mtrnn, t_seq: torch.Tensor, mask: torch.Tensor | None = None, imp
     if valid is None:
         n_valid = (t_seq.shape[1] - 1) * t_seq.shape[0]
     y = mtrnn_predict(cell, t_seq if inputs is None else inputs, impl)
-    per_dim = _NextStepSSE.apply(y, t_seq, valid)
-    per = modality_means(per_dim, n_valid, cell.layout)
-    loss = per["total"]
-    if step_weights is not None:
-        w = step_weights.reshape(t_seq.shape[:2])[:, :-1].to(y.dtype)
-        if valid is not None:
-            w = w * valid.to(y.dtype)
-        e2 = (y[:, :-1] - t_seq[:, 1:]).pow(2)
+    if step_weights is not None:  # plain autograd: one pass gives the weighted loss and the reported errors
+        keep = torch.ones(y.shape[0], y.shape[1] - 1, dtype=y.dtype) if valid is None else valid.to(y.dtype)
+        e2 = (y[:, :-1] - t_seq[:, 1:]).pow(2) * keep.unsqueeze(-1)
+        per = modality_means(e2.detach().reshape(-1, e2.shape[-1]).sum(0), n_valid, cell.layout)
+        w = step_weights.reshape(t_seq.shape[:2])[:, :-1].to(y.dtype) * keep
         if weights is not None:
             e2 = e2 * weights.to(y.dtype)
         return (e2.sum(-1) * w).sum() / (w.sum().clamp_min(1e-12) * y.shape[-1]), {k: v.detach() for k, v in per.items()}
+    per_dim = _NextStepSSE.apply(y, t_seq, valid)
+    per = modality_means(per_dim, n_valid, cell.layout)
+    loss = per["total"]
     if weights is not None:
         n = torch.as_tensor(n_valid, dtype=per_dim.dtype).clamp_min(1.0)
         loss = (per_dim * weights.to(per_dim.dtype)).sum() / (n * per_dim.shape[-1])

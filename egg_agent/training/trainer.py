@@ -320,7 +320,7 @@ class Trainer:
             note(f"validation: the last {t.val_fraction:g} of every training episode ({int(val.sum())} of "
                  f"{int(val.sum() + mask.sum())} steps) is left out of training; early stopping on its next-step error")
         self.fit_mtrnn("mtrnn", T, target, mask, opt, start, t.mtrnn_epochs, val=(T, target, val) if val is not None else None,
-                       step_weights=self.phase_step_weights(mask.shape))
+                       step_weights=self.phase_step_weights())
         if val is not None:  # early stopping: the weights of the best validation epoch
             self.model.mtrnn.load_state_dict({k[len("mtrnn."):]: v for k, v in self.val_best.items()})
             b = self.history["validation_best"]
@@ -515,7 +515,7 @@ class Trainer:
         note(f"select: {stage} epoch {epoch}: validation success {rate:.0%} (bad particles {bad:.1f}); "
              f"best {best['success_rate'][-1]:.0%} at epoch {best['epoch'][-1]:.0f}")
 
-    def phase_step_weights(self, shape) -> torch.Tensor | None:
+    def phase_step_weights(self) -> torch.Tensor | None:
         """``train.phase_weights`` as per-step weights [B, L] of the demos' padded sequences (the expert's
         phase at each step; the held steps of ``train.end_hold_steps`` take their episode's last step's); None
         where none is set."""
@@ -529,12 +529,8 @@ class Trainer:
                               "of `collect` have; real logs do not)")
         td, mask = self.ds.padded_episodes(keys=["expert_phase"])
         table = torch.tensor([w.get(name, 1.0) for name in PHASES])
-        steps = table[td.get("expert_phase").clamp(0, len(PHASES) - 1)] * mask
-        out = torch.zeros(shape)
-        for b, n in enumerate(mask.sum(1).tolist()):
-            out[b, :n] = steps[b, :n]
-            out[b, n:] = steps[b, n - 1]
-        return out
+        steps = (table[td.get("expert_phase").clamp(0, len(PHASES) - 1)] * mask).unsqueeze(-1)
+        return hold_end(steps, steps, mask, int(self.cfg.train.end_hold_steps))[0][..., 0]  # as demo_sequences
 
     def loss_weights(self) -> torch.Tensor | None:
         """``train.loss_weights`` as a per-IO-dimension vector [D] (None: none set, Eq. 11 as written)."""
