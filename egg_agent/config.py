@@ -112,6 +112,9 @@ class TrainConfig:
     #: (~10 of a demo's ~340 steps) weighs as much as ~100 steps of stirring. Sim demos only (their
     #: "expert_phase"); the mtrnn stage only
     phase_weights: dict[str, float] = field(default_factory=dict)
+    #: ``model.exit_flag``'s detector (egg_agent/policy/exit_flag.py): positive are a demo's last
+    #: ``exit_lead_steps`` frames before its way home, negative its earlier frames (the way home is left out)
+    exit_lead_steps: int = 10
     #: clip the global gradient norm (0 = off)
     grad_clip: float = 0.0
     #: hold at the end (not in the paper; 0 = off): every demo is extended by this many steps that repeat its
@@ -486,6 +489,9 @@ def validate(cfg: DictConfig) -> None:
     _check(not (t.phase_weights and "dagger" in t.stages and t.dagger.rounds > 0), "train.phase_weights",
            "{} with train.dagger (the mtrnn stage's demos only, for now)", dict(t.phase_weights or {}))
     _check(t.end_hold_steps >= 0, "train.end_hold_steps", "an integer >= 0 (0 = off)", t.end_hold_steps)
+    _check(t.exit_lead_steps >= 1, "train.exit_lead_steps", "a positive integer", t.exit_lead_steps)
+    _check(not (cfg.model.exit_flag and "dagger" in t.stages and t.dagger.rounds > 0), "model.exit_flag",
+           "false with train.dagger (the demos' phases set the flag; DAgger's rollouts have none, for now)", True)
     for k, v in (t.loss_weights or {}).items():
         _check(k in LOSS_WEIGHT_KEYS, "train.loss_weights", f"keys from {list(LOSS_WEIGHT_KEYS)}", k)
         _check(v >= 0, f"train.loss_weights.{k}", "a number >= 0", v)
@@ -540,6 +546,7 @@ def validate(cfg: DictConfig) -> None:
     validate_model(cfg.model)
     validate_policy(cfg.policy)
     if cfg.policy.name != "mtrnn":  # options of the MTRNN's training loop that the other policies' loop lacks
+        _check(not cfg.model.exit_flag, "model.exit_flag", f"false with policy={cfg.policy.name} (the MTRNN's input)", True)
         for key, on in (("modality_dropout", bool(t.modality_dropout)), ("input_noise_by_modality", bool(t.input_noise_by_modality)),
                         ("loss_weights", bool(t.loss_weights)), ("phase_weights", bool(t.phase_weights)),
                         ("val_fraction", t.val_fraction > 0),

@@ -18,6 +18,11 @@ TINY_EVAL = ["eval.ingredients=[plain,corn]", "eval.heats=[180,190]", "eval.tria
 
 def compose_train(*overrides):
     """The ``train`` command's composed config (the package's Hydra configs, structured schema registered)."""
+    return compose_command("train", *overrides)
+
+
+def compose_command(command: str, *overrides):
+    """``command``'s composed config (the package's Hydra configs, structured schema registered)."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
@@ -27,7 +32,7 @@ def compose_train(*overrides):
     register()
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=["command=train", *overrides])
+        cfg = compose(config_name="config", overrides=[f"command={command}", *overrides])
     GlobalHydra.instance().clear()
     return cfg
 

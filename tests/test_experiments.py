@@ -73,6 +73,8 @@ def test_constant_gate_ablation_differs_only_in_the_constant():
     ("dagger_cpu", "dart_cpu", ("collect", "command_noise"), 0.02),
     ("dagger_cpu", "image_weight_cpu", ("train", "loss_weights"), {"image": 0.1}),
     ("dagger_cpu", "exit_weight_cpu", ("train", "phase_weights"), {"return": 10.0}),
+    ("dagger_cpu", "demos96_cpu", ("collect", "trials"), 12),
+    ("dagger_cpu", "exit_flag_cpu", ("model", "exit_flag"), True),
     ("dart_cpu", "dart_hold_cpu", ("train", "end_hold_steps"), 20),
     ("dagger_cpu", "select_cpu", ("train", "select"), {"every": 2500, "trials": 2, "workers": 2, "stages": ["policy"]}),
 ])

@@ -9,11 +9,12 @@ import json
 import numpy as np
 import pytest
 
-from egg_agent.analysis.probes import cross_validated, r2, ridge_fit, ridge_predict
+from egg_agent.analysis.probes import cross_validated, r2, ridge_fit, ridge_predict, run_probe
 from egg_agent.data import EggDataset
+from egg_agent.errors import ConfigError, DataError
 from egg_agent.rollout.collect import collect_plan
 from egg_agent.rollout.episodes import make_schedule
-from tests.helpers import TINY_ENV, tiny_checkpoint
+from tests.helpers import TINY_ENV, compose_command, tiny_checkpoint
 
 #: a tiny sim whose egg cooks within a short episode (the tiny checkpoint's CAEs take 32 px)
 SCENE_ENV = dict(n_particles=24, cook_speed=40.0, time_limit_steps=24, image_size=32, home_hold_steps=2)
@@ -109,15 +110,18 @@ def test_probe_cli_on_demos_and_the_policys_rollouts(cli, scene_demos, tmp_path)
     assert set(r0.summary["probe"]) == {"doneness"}
     assert d0["mtrnn_input_r2"] == pytest.approx(d0["rollout_r2"], abs=1e-4)
 
-    def err(*args):
-        bad = cli("probe", f"probe.checkpoint={ck}", *args)
-        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr[-2000:]
-        return bad.stderr
+    def err(exc, *args):  # the command's own checks, in process (the CLI's one-line form: the bad target below)
+        with pytest.raises(exc) as info:
+            run_probe(compose_command("probe", f"probe.checkpoint={ck}", *args), tmp_path / "bad")
+        assert "\n" not in str(info.value)
+        return str(info.value)
 
-    assert "collect.scene_measures=true" in err(f"probe.demos=[{scene_demos / 'plain'}]")
+    assert "collect.scene_measures=true" in err(DataError, f"probe.demos=[{scene_demos / 'plain'}]")
     ev2 = cli("evaluate", f"eval.checkpoint={ck}", *env, "eval.ingredients=[plain]", "eval.heats=[190]", "eval.trials=1",
               "eval.progress=false", "eval.figures=false")
     assert ev2.returncode == 0, ev2.stderr[-3000:]
-    assert "eval.scene_measures=true" in err(f"probe.demos=[{scene_demos / 'scene'}]", f"probe.rollouts=[{ev2.run_dir}]")
-    assert "probe.targets" in err(f"probe.demos=[{scene_demos / 'scene'}]", "probe.targets=[colour]")
-    assert "probe.demos" in err()
+    assert "eval.scene_measures=true" in err(DataError, f"probe.demos=[{scene_demos / 'scene'}]", f"probe.rollouts=[{ev2.run_dir}]")
+    assert "probe.demos" in err(ConfigError)
+    bad = cli("probe", f"probe.checkpoint={ck}", f"probe.demos=[{scene_demos / 'scene'}]", "probe.targets=[colour]")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr[-2000:]
+    assert "probe.targets" in bad.stderr

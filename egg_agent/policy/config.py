@@ -91,6 +91,16 @@ class ModelConfig:
     attention_kind: str = "paper"
     #: IO modalities present (subset of MODALITY_ORDER; T[t] always follows MODALITY_ORDER).
     modalities: list[str] = field(default_factory=lambda: list(MODALITY_ORDER))
+    #: The exit flag (not in the paper; issue 18; docs/design.md, "The exit flag"): one more IO dimension
+    #: e[t] after the motor angles, "the egg is done: go home" -- in training 1 from the expert's way home
+    #: on (the demos' ``expert_phase``), at deployment set by the exit detector (a logistic regression from
+    #: the frame's CAE features) and latched; its Eq. 10 feedback rate is 0 (the input is never the model's
+    #: own prediction). The MTRNN learns the way home as the flag's consequence, the decision is the detector's.
+    exit_flag: bool = False
+    #: the detector's probability above which a frame counts as "done"
+    exit_threshold: float = 0.5
+    #: consecutive "done" frames that set the flag; once set it stays set for the episode
+    exit_confirm_steps: int = 3
     #: "image": the policy runs the CAE encoders on ("observation","image",view); "feature": it reads
     #: precomputed ("observation","feature",view).
     image_input: str = "image"
@@ -301,6 +311,17 @@ def validate(cfg: Any, prefix: str = "model") -> Any:
     v = _get(cfg, "inference_min_numel")
     if isinstance(v, bool) or not isinstance(v, int) or v < 0:
         _fail(f"{prefix}.inference_min_numel", "an integer >= 0", v)
+    if _has(cfg, "exit_flag"):
+        if not isinstance(_get(cfg, "exit_flag"), bool):
+            _fail(f"{prefix}.exit_flag", "a boolean", _get(cfg, "exit_flag"))
+        v = _get(cfg, "exit_threshold")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < float(v) < 1.0:
+            _fail(f"{prefix}.exit_threshold", "a probability in (0, 1)", v)
+        v = _get(cfg, "exit_confirm_steps")
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            _fail(f"{prefix}.exit_confirm_steps", "an integer >= 1", v)
+        if _get(cfg, "exit_flag") and not any(m in IMAGE_VIEWS for m in mods):
+            _fail(f"{prefix}.exit_flag", "false without an image modality (the exit detector reads the CAE features)", True)
     return cfg
 
 

@@ -4,6 +4,9 @@ T[t] = [x_ImgFeature[t], x_Tor[t], x_Tac[t], x_Mot[t]] -- the enabled modalities
 :data:`~egg_agent.policy.config.MODALITY_ORDER` concatenated in that order (68 dims with everything:
 20 whole-image + 30 trimmed-image CAE features, 7 torques, 4 tactile, 7 motor angles).
 
+With ``model.exit_flag`` one more dimension follows the motor angles: the exit flag e[t] (not in the paper;
+:mod:`egg_agent.policy.exit_flag`), read from ``("exit", "flag")``.
+
 Tensordict sources of each block (:data:`IO_SOURCE_KEYS`): image features at
 ``("observation", "feature", view)`` (CAE sigmoid outputs, already in [0, 1]); sensors at
 ``("normalized", modality)``, written by :class:`~egg_agent.policy.model.NormalizeSensors`.
@@ -26,7 +29,12 @@ IO_SOURCE_KEYS = {
     "torque": ("normalized", "torque"),
     "tactile": ("normalized", "tactile"),
     "motor": ("normalized", "motor"),
+    "exit": ("exit", "flag"),
 }
+#: The exit flag's block name in the layout (``model.exit_flag``) and its Eq. 10 feedback rate: 0, the input
+#: is always the flag given (the expert's phase in training, the exit detector's latch at deployment).
+EXIT = "exit"
+EXIT_FEEDBACK = 0.0
 #: Key of the assembled T[t] (input of the MTRNN module).
 IO_KEY = ("mtrnn", "input")
 #: The value of a dropped / zeroed modality in T[t] (normalised units: the centre of a sensor's range, a
@@ -40,14 +48,17 @@ def modality_dim(cfg: ModelConfig, modality: str) -> int:
         return int(cfg.cae.mid_whole)
     if modality == "image_trimmed":
         return int(cfg.cae.mid_trimmed)
+    if modality == EXIT:
+        return 1
     return SENSOR_DIMS[modality]
 
 
 def io_layout(cfg: ModelConfig) -> Layout:
-    """``[(modality, start, stop), ...]`` of T[t] for the enabled modalities, in MODALITY_ORDER."""
+    """``[(modality, start, stop), ...]`` of T[t] for the enabled modalities, in MODALITY_ORDER (then the
+    exit flag's one dimension with ``model.exit_flag``)."""
     out, start = [], 0
-    for mod in MODALITY_ORDER:
-        if mod in cfg.modalities:
+    for mod in MODALITY_ORDER + ([EXIT] if getattr(cfg, "exit_flag", False) else []):
+        if mod in cfg.modalities or mod == EXIT:
             d = modality_dim(cfg, mod)
             out.append((mod, start, start + d))
             start += d
@@ -65,7 +76,8 @@ def modality_group(modality: str) -> str:
 
 def feedback_vector(layout: Layout, feedback) -> torch.Tensor:
     """Eq. 10 feedback rate alpha per IO dimension, from a FeedbackConfig (motor/torque/tactile/image)."""
-    parts = [torch.full((stop - start,), float(getattr(feedback, modality_group(m)))) for m, start, stop in layout]
+    parts = [torch.full((stop - start,), EXIT_FEEDBACK if m == EXIT else float(getattr(feedback, modality_group(m))))
+             for m, start, stop in layout]
     return torch.cat(parts)
 
 

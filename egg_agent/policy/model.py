@@ -22,6 +22,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequ
 from torch import nn
 
 from egg_agent.data.normalize import SENSOR_KEYS, Normalizer
+from egg_agent.errors import ConfigError
 from egg_agent.policy.cae import CAE, DeployedEncoders, make_encoder_module
 from egg_agent.policy.config import (
     IMAGE_VIEWS,
@@ -54,6 +55,12 @@ class EggModel(nn.Module):
              for m, _, _ in self.layout if m in IMAGE_VIEWS}
         )
         self.policy_name = "mtrnn" if policy is None else str(policy.name)
+        if getattr(cfg, "exit_flag", False):  # model.exit_flag: the exit detector (egg_agent/policy/exit_flag.py)
+            from egg_agent.policy.exit_flag import ExitDetector
+
+            if self.policy_name != "mtrnn":
+                raise ConfigError(f"model.exit_flag: the MTRNN's (policy=mtrnn), not {self.policy_name}'s")
+            self.exit_detector = ExitDetector(sum(b - a for m, a, b in self.layout if m in IMAGE_VIEWS))
         if self.policy_name == "mtrnn":
             self.mtrnn = MTRNN(MTRNNCell.from_config(self.layout, cfg))
         else:
@@ -148,7 +155,8 @@ class MotorAction(nn.Module):
 
 def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None = None,
                    image_input: str | None = None, inference: bool = False,
-                   inference_weights: str | None = None, clip: bool = False) -> TensorDictSequential:
+                   inference_weights: str | None = None, clip: bool = False,
+                   exit_source: str = "detector") -> TensorDictSequential:
     """normalise -> (CAE encoders) -> T[t]: the part of the policy in front of the MTRNN.
 
     Training can run it on a [B, T] tensordict of demonstrations to get T (``("mtrnn", "input")``).
@@ -160,6 +168,9 @@ def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | N
     one :class:`~egg_agent.policy.cae.DeployedEncoders` whose big FC weights are compressed to
     ``inference_weights`` (default ``cfg.inference_weights``, see :mod:`egg_agent.policy.fast.quant`).
     ``clip``: sensor values outside the training range are clamped to it (:class:`NormalizeSensors`).
+    ``exit_source`` (``model.exit_flag`` only): where the exit flag comes from -- "detector" (the policy:
+    :class:`~egg_agent.policy.exit_flag.ExitGate` on the features) or "phase" (training: the demos'
+    ``expert_phase``, :class:`~egg_agent.policy.exit_flag.PhaseFlag`).
     """
     image_input = cfg.image_input if image_input is None else image_input
     layout = io_layout(cfg)
@@ -177,6 +188,18 @@ def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | N
             parts.extend(make_encoder_module(model.caes[v], v) for v in views)
     elif image_input != "feature":
         raise ValueError(f"image_input: expected 'image' or 'feature', got {image_input!r}")
+    if getattr(cfg, "exit_flag", False):
+        from egg_agent.policy.exit_flag import ExitGate, PhaseFlag
+
+        if exit_source == "phase":
+            parts.append(PhaseFlag())
+        elif exit_source == "detector":
+            if model is None:
+                raise ValueError("make_io_module: model.exit_flag needs the model (its exit detector)")
+            views = [IMAGE_VIEWS[m] for m, _, _ in layout if m in IMAGE_VIEWS]
+            parts.append(ExitGate(model.exit_detector, views, cfg.exit_threshold, cfg.exit_confirm_steps))
+        else:
+            raise ValueError(f"exit_source: expected 'detector' or 'phase', got {exit_source!r}")
     parts.append(AssembleIO(layout))
     return TensorDictSequential(*parts)
 

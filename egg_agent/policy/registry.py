@@ -36,9 +36,10 @@ def state_keys() -> dict:
     """Every policy's recurrent-state names -> tensordict keys (what a rollout env's primer carries)."""
     from egg_agent.policy.act import STATE_KEYS as ACT_KEYS
     from egg_agent.policy.bc_rnn import STATE_KEYS as BC_KEYS
+    from egg_agent.policy.exit_flag import COUNT_KEY
     from egg_agent.policy.mtrnn import STATE_KEYS as MTRNN_KEYS
 
-    return {**MTRNN_KEYS, **ACT_KEYS, **BC_KEYS}
+    return {**MTRNN_KEYS, **ACT_KEYS, **BC_KEYS, "exit_count": COUNT_KEY}
 
 
 def state_sizes_of(model) -> dict:
@@ -46,7 +47,10 @@ def state_sizes_of(model) -> dict:
     ``{name: size}`` (MTRNN: ints, as before) or ``{name: shape list}``."""
     if model.policy_name == "mtrnn":
         cell = model.mtrnn.cell
-        return {"u_cf": cell.cf_size, "u_cs": cell.cs_size, "y_io": cell.io_dim}
+        sizes = {"u_cf": cell.cf_size, "u_cs": cell.cs_size, "y_io": cell.io_dim}
+        if getattr(model.cfg, "exit_flag", False):  # the exit gate's latch (egg_agent/policy/exit_flag.py)
+            sizes["exit_count"] = 1
+        return sizes
     return model.net.state_sizes()
 
 

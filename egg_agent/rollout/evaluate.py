@@ -126,6 +126,7 @@ STEP_KEYS = {
     "cf": ("mtrnn", "cf"),
     "y_io": ("mtrnn", "y_io"),
     "input": ("mtrnn", "input"),
+    "exit_prob": ("exit", "prob"),  # model.exit_flag only: the exit detector's p[t] (the flag is input's last dim)
     "feature_whole": ("observation", "feature", "whole"),
     "feature_trimmed": ("observation", "feature", "trimmed"),
 }

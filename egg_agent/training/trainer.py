@@ -72,6 +72,9 @@ def make_model_config(cfg: DictConfig, ds: EggDataset):
     model_cfg.modalities = [m for m in model_cfg.modalities if m in present]
     if "motor" not in model_cfg.modalities:
         raise DataError(f"{ds.root}: the data has no joint angles (motor), which the policy predicts")
+    if model_cfg.exit_flag and not ds.has_key("expert_phase"):
+        raise ConfigError(f"model.exit_flag: the demos in {ds.root} have no expert_phase (sim demos of `collect` "
+                          "have; real logs do not), which sets the flag in training")
     info = ds.modality_info
     for m in model_cfg.modalities:
         if m in IMAGE_VIEWS and not info[m].get("images") and info[m].get("dim") is not None:
@@ -281,13 +284,16 @@ class Trainer:
         if by_action and not ds.has_key("action"):
             raise DataError(f"{ds.root}: train.motor_target=action needs the 'action' of every step (the data have "
                             "none: use train.motor_target=joint_angle)")
-        td, mask = ds.padded_episodes(keys=keys + (["action"] if by_action else []))
+        exit_flag = bool(self.model_cfg.exit_flag)  # model.exit_flag: the flag from the expert's phase
+        if exit_flag and not ds.has_key("expert_phase"):
+            raise DataError(f"{ds.root}: model.exit_flag needs the expert's phase of every step (expert_phase)")
+        td, mask = ds.padded_episodes(keys=keys + (["action"] if by_action else []) + (["expert_phase"] if exit_flag else []))
         # data.out_of_range=clip: sensor values outside the training range (the demos' min-max) are clamped
         # to it, as the deployed policy reads them: DAgger rounds hold the policy's own states, with torque
         # and touch up to ~80x the demos' range (the blade pressed into the wall), whose tanh outputs
         # (Eq. 9) cannot reach them and whose errors would swamp Eq. 11
         io = make_io_module(self.model_cfg, self.norm, self.model, image_input="feature",
-                            clip=str(self.cfg.data.out_of_range) == "clip")
+                            clip=str(self.cfg.data.out_of_range) == "clip", exit_source="phase")
         with torch.no_grad():
             T = io(td.clone()).get(IO_KEY).contiguous()
             target = T
@@ -308,6 +314,8 @@ class Trainer:
             raise ConfigError("train.stages: the mtrnn stage needs image features: add 'features' (and 'cae')")
         if self.policy_stage != "mtrnn":
             return self.stage_policy()
+        if self.model_cfg.exit_flag:
+            self.fit_exit_detector()
         T, target, mask = self.demo_sequences()
         opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr, weight_decay=float(t.weight_decay))
         start, optim_state = self._resume_point("mtrnn")
@@ -514,6 +522,44 @@ class Trainer:
             self.keep_copy(path, "best.pt")
         note(f"select: {stage} epoch {epoch}: validation success {rate:.0%} (bad particles {bad:.1f}); "
              f"best {best['success_rate'][-1]:.0%} at epoch {best['epoch'][-1]:.0f}")
+
+    def fit_exit_detector(self) -> dict:
+        """``model.exit_flag``: fit the exit detector on the demos' CAE features (the frames before each way
+        home; positive its last ``train.exit_lead_steps``: :func:`~egg_agent.policy.exit_flag.detector_labels`)
+        and record the fit, and per demo the step the fitted gate would set the flag at against the step the
+        expert went home at, in the history (``exit_detector``). Deterministic, so a resumed run refits the same."""
+        from egg_agent.policy.exit_flag import detector_labels, fit_exit_detector, phase_flag
+
+        views = self.image_views()
+        td, mask = self.ds.padded_episodes(keys=["expert_phase"] + [("observation", "feature", v) for v in views])
+        f = torch.cat([td.get(("observation", "feature", v)).to(torch.float32) for v in views], -1)
+        phases = td.get("expert_phase")
+        label, use = detector_labels(phases, mask, int(self.cfg.train.exit_lead_steps))
+        try:
+            fit = fit_exit_detector(self.model.exit_detector, f[use], label[use])
+        except ValueError as err:
+            raise DataError(f"{self.ds.root}: {err} (model.exit_flag: the demos must go home)") from None
+        # per demo: where the gate (threshold, confirmation) would set the flag on the demo's own frames
+        with torch.no_grad():
+            p = self.model.exit_detector(f)[..., 0]
+        on = (p > float(self.model_cfg.exit_threshold)) & mask
+        k = int(self.model_cfg.exit_confirm_steps)
+        run = torch.zeros_like(p)
+        for t in range(p.shape[1]):
+            run[:, t] = (run[:, t - 1] + 1) * on[:, t] if t else on[:, 0].float()
+        set_at = torch.where((run >= k).any(1), (run >= k).float().argmax(1), torch.full((p.shape[0],), -1))
+        home = phase_flag(phases)[..., 0].bool() & mask
+        home_at = torch.where(home.any(1), home.float().argmax(1), torch.full((p.shape[0],), -1))
+        both = (set_at >= 0) & (home_at >= 0)
+        fit.update({"demos": int(p.shape[0]), "demos_flag_set": int((set_at >= 0).sum()),
+                    "lead_steps": int(self.cfg.train.exit_lead_steps),
+                    "flag_minus_home_step_mean": round(float((set_at - home_at)[both].float().mean()), 2) if both.any() else None,
+                    "flag_before_home_minus_lead": int(((home_at - set_at) > int(self.cfg.train.exit_lead_steps))[both].sum())})
+        self.history["exit_detector"] = {k: [v] for k, v in fit.items() if v is not None}  # {metric: [floats]}
+        note(f"exit detector: {fit['positives']} of {fit['frames']} frames positive, training accuracy "
+             f"{fit['train_accuracy']:.3f}; on the demos' own frames the flag is set in {fit['demos_flag_set']} of "
+             f"{fit['demos']}, {fit['flag_minus_home_step_mean']} steps from the expert's way home on average")
+        return fit
 
     def phase_step_weights(self) -> torch.Tensor | None:
         """``train.phase_weights`` as per-step weights [B, L] of the demos' padded sequences (the expert's
@@ -883,7 +929,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                    for s in ("cae", "mtrnn", "dagger") if s in stages},
         "final_loss": {s: {k: v[-1] for k, v in h.items()} for s, h in trainer.history.items()
                        if s not in ("dagger_rounds", "selection", "selection_best", "validation", "validation_best",
-                                 "validation_hold")},
+                                 "validation_hold", "exit_detector")},
         "checkpoint": str(final),
         "cae_from": cae_from,  # the checkpoint whose CAEs this run started from (train.cae_from)
         "modalities": model_cfg.modalities,
@@ -904,6 +950,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                                  "chosen": {k: v[-1] for k, v in trainer.history["validation_best"].items()},
                                  "hold": {k: v[-1] for k, v in trainer.history["validation_hold"].items()}}
         summary["validation"]["chosen"]["epoch"] = int(summary["validation"]["chosen"]["epoch"])
+    if "exit_detector" in trainer.history:  # model.exit_flag: the detector's fit on the demos
+        summary["exit_detector"] = {k: v[-1] for k, v in trainer.history["exit_detector"].items()}
     if "dagger_rounds" in trainer.history:  # per round: its beta and how the mixed policy did in its rollouts
         summary["dagger"] = trainer.history["dagger_rounds"]
     next_step = {}

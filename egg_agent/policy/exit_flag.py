@@ -1,0 +1,146 @@
+"""The exit flag (``model.exit_flag``; not in the paper, issue 18; docs/design.md, "The exit flag").
+
+The policy's failures are mostly its exit: it goes home with the egg half done, or stirs a done egg until the
+time limit, while a linear probe reads the egg's doneness from the same CAE features (``probe``). The flag
+takes the decision out of the per-step joint regression:
+
+- T[t] (Eq. 5) gains one dimension after the motor angles, e[t] in {0, 1}: "the egg is done, go home". Its
+  Eq. 10 feedback rate is 0 (the input is the flag given, never the model's own prediction of it).
+- Training (:class:`PhaseFlag`): e[t] = 1 from the expert's way home on (``expert_phase`` in return, hold),
+  so the MTRNN learns the way home as the consequence of the flag.
+- Deployment (:class:`ExitGate`): the exit detector, a logistic regression p[t] = sigmoid(w . f[t] + b) on
+  the frame's CAE features f[t] (both views), sets the flag after ``exit_confirm_steps`` consecutive frames
+  with p[t] > ``exit_threshold``; set, it stays set for the episode (its count is recurrent state, reset at
+  ``is_init`` like the MTRNN's).
+- The detector (:func:`fit_exit_detector`) is fitted on the demos' frames *before* their way home: positive
+  the last ``train.exit_lead_steps`` of them, negative the earlier ones. The way home itself is left out:
+  its frames show the arm leaving the pan, a cue the detector would learn in place of the egg's look and
+  that the policy's own frames never show before it has decided.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+
+#: where the flag, the detector's probability and the latch's count live in the policy's tensordict
+FLAG_KEY = ("exit", "flag")
+PROB_KEY = ("exit", "prob")
+COUNT_KEY = ("exit", "count")
+#: the expert's phases (envs.expert.PHASES) in which the flag is set
+FLAG_PHASES = ("return", "hold")
+
+
+def phase_flag(phases: torch.Tensor) -> torch.Tensor:
+    """e[t] of the demos: 1.0 where the expert's phase (``expert_phase`` ids, any shape) is return or hold,
+    else 0.0; shape ``[..., 1]``."""
+    from envs.expert import PHASE_ID
+
+    on = torch.zeros_like(phases, dtype=torch.bool)
+    for name in FLAG_PHASES:
+        on |= phases == PHASE_ID[name]
+    return on.to(torch.float32).unsqueeze(-1)
+
+
+class PhaseFlag(TensorDictModuleBase):
+    """Training: ``"expert_phase"`` -> ``("exit", "flag")`` (:func:`phase_flag`)."""
+
+    def __init__(self):
+        super().__init__()
+        self.in_keys = ["expert_phase"]
+        self.out_keys = [FLAG_KEY]
+
+    def forward(self, td):
+        td.set(FLAG_KEY, phase_flag(td.get("expert_phase")))
+        return td
+
+
+class ExitDetector(nn.Module):
+    """p[t] = sigmoid(w . f[t] + b), f[t] the CAE features of the views in order (fitted by
+    :func:`fit_exit_detector`; the checkpoint holds ``weight`` [1, F] and ``bias`` [1])."""
+
+    def __init__(self, n_features: int):
+        super().__init__()
+        self.linear = nn.Linear(int(n_features), 1)
+        nn.init.zeros_(self.linear.weight)
+        nn.init.zeros_(self.linear.bias)
+
+    def forward(self, f: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.linear(f))
+
+
+class ExitGate(TensorDictModuleBase):
+    """Deployment: the features of ``views`` -> p[t] (``("exit", "prob")``), the count of consecutive frames
+    with p > ``threshold`` (state ``("exit", "count")``, capped at ``confirm``: once there it stays) and the
+    flag ``("exit", "flag")`` = count >= ``confirm``. A missing state or ``is_init`` starts the count at 0."""
+
+    def __init__(self, detector: ExitDetector, views: list[str], threshold: float, confirm: int):
+        super().__init__()
+        self.detector = detector
+        self.views = list(views)
+        self.threshold, self.confirm = float(threshold), int(confirm)
+        self.in_keys = [("observation", "feature", v) for v in self.views] + [COUNT_KEY, "is_init"]
+        self.out_keys = [PROB_KEY, FLAG_KEY, ("next", *COUNT_KEY)]
+
+    def forward(self, td):
+        f = torch.cat([td.get(("observation", "feature", v)).to(torch.float32) for v in self.views], -1)
+        p = self.detector(f)
+        count = td.get(COUNT_KEY, None)
+        count = torch.zeros_like(p) if count is None else count.to(p.dtype).reshape(p.shape)
+        init = td.get("is_init", None)
+        if init is not None:
+            count = count * (~init.reshape(p.shape).to(torch.bool)).to(p.dtype)
+        latched = count >= self.confirm
+        count = torch.where(latched, count, torch.where(p > self.threshold, count + 1.0, torch.zeros_like(count)))
+        td.set(PROB_KEY, p)
+        td.set(FLAG_KEY, (count >= self.confirm).to(p.dtype))
+        td.set(("next", *COUNT_KEY), count)
+        return td
+
+
+def detector_labels(phases: torch.Tensor, mask: torch.Tensor, lead: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The detector's training frames of padded demos (``phases`` [B, L] ``expert_phase``, ``mask`` [B, L]):
+    ``(label, use)``, both [B, L]. ``use``: the valid steps before the demo's way home (all its valid steps
+    where it has none); ``label`` 1.0 on the last ``lead`` of them where the demo goes home, else 0.0."""
+    flag = phase_flag(phases)[..., 0].bool() & mask
+    L = phases.shape[1]
+    steps = torch.arange(L).expand_as(phases)
+    start = torch.where(flag.any(1), flag.float().argmax(1), torch.full((phases.shape[0],), L))  # first flag step
+    use = mask & (steps < start[:, None])
+    label = (use & (steps >= (start[:, None] - int(lead))) & flag.any(1)[:, None]).to(torch.float32)
+    return label, use
+
+
+def fit_exit_detector(detector: ExitDetector, features: torch.Tensor, labels: torch.Tensor, l2: float = 1e-3,
+                      iters: int = 200) -> dict:
+    """Fit ``detector`` (in place) by L2-regularised logistic regression on ``features`` [N, F] / ``labels``
+    [N] (float64 L-BFGS on standardised features, folded back into the layer: deterministic). Returns the
+    fit's summary: frames, positives, the training accuracy at p > 0.5, the loss."""
+    X = features.to(torch.float64)
+    y = labels.to(torch.float64)
+    if X.shape[0] == 0 or y.sum() == 0 or y.sum() == y.numel():
+        raise ValueError(f"exit detector: needs positive and negative frames, got {int(y.sum())} of {X.shape[0]} positive")
+    mu, sd = X.mean(0), X.std(0).clamp_min(1e-6)
+    Z = (X - mu) / sd
+    w = torch.zeros(X.shape[1], dtype=torch.float64, requires_grad=True)
+    b = torch.zeros((), dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([w, b], max_iter=int(iters), line_search_fn="strong_wolfe", tolerance_grad=1e-10)
+
+    def closure():
+        opt.zero_grad()
+        loss = nn.functional.binary_cross_entropy_with_logits(Z @ w + b, y) + float(l2) * w.pow(2).sum()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    with torch.no_grad():
+        weight = w / sd
+        bias = b - (weight * mu).sum()
+        detector.linear.weight.copy_(weight.to(detector.linear.weight.dtype)[None])
+        detector.linear.bias.copy_(bias.to(detector.linear.bias.dtype).reshape(1))
+        logits = Z @ w + b
+        acc = ((logits > 0).to(torch.float64) == y).to(torch.float64).mean()
+        loss = nn.functional.binary_cross_entropy_with_logits(logits, y)
+    return {"frames": int(X.shape[0]), "positives": int(y.sum()), "train_accuracy": round(float(acc), 4),
+            "loss": round(float(loss), 5)}

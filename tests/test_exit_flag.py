@@ -1,0 +1,149 @@
+"""The exit flag (``model.exit_flag``, egg_agent/policy/exit_flag.py): the flag from the demos' phases, the
+detector's training frames and fit, the gate's confirmation and latch, the IO layout and Eq. 10's rate of
+the flag, and a training + evaluation on real sim demos whose expert goes home (subprocess)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from egg_agent.errors import ConfigError
+from egg_agent.policy.config import validate
+from egg_agent.policy.exit_flag import (
+    ExitDetector,
+    ExitGate,
+    detector_labels,
+    fit_exit_detector,
+    phase_flag,
+)
+from egg_agent.policy.io import feedback_vector, io_layout
+from egg_agent.rollout.collect import collect_plan
+from egg_agent.rollout.episodes import make_schedule
+from envs.expert import PHASE_ID
+from tests.helpers import tiny_model_config
+
+#: a small sim whose expert stirs, flips and goes home in ~100 steps
+HOME_ENV = dict(n_particles=24, cook_speed=8.0, time_limit_steps=200, image_size=32, home_hold_steps=2,
+                heat_transfer_jitter=0.0)
+
+
+def test_flag_from_phases_and_the_detectors_frames():
+    P = PHASE_ID
+    phases = torch.tensor([[P["rim"], P["stir"], P["stir"], P["flip"], P["stir"], P["return"], P["return"], P["hold"]],
+                           [P["rim"], P["stir"], P["stir"], P["stir"], P["stir"], P["stir"], 0, 0]])
+    mask = torch.tensor([[True] * 8, [True] * 6 + [False] * 2])
+    assert phase_flag(phases)[..., 0].tolist() == [[0, 0, 0, 0, 0, 1, 1, 1], [0, 0, 0, 0, 0, 0, 0, 0]]
+    label, use = detector_labels(phases, mask, lead=2)
+    # the way home is left out; its last 2 frames before it are positive; a demo that never goes home is negative
+    assert use.tolist() == [[True] * 5 + [False] * 3, [True] * 6 + [False] * 2]
+    assert label.tolist() == [[0, 0, 0, 1, 1, 0, 0, 0], [0] * 8]
+
+
+def test_detector_fit_and_the_gates_confirmation_and_latch():
+    gen = torch.Generator().manual_seed(0)
+    X = torch.randn(400, 5, generator=gen)
+    y = (X[:, 0] + 0.5 * X[:, 2] > 0.3).float()
+    det = ExitDetector(5)
+    fit = fit_exit_detector(det, X * 3.0 + 1.0, y)  # scaled and shifted: the standardisation is folded back
+    assert fit["frames"] == 400 and fit["positives"] == int(y.sum()) and fit["train_accuracy"] > 0.97
+    with torch.no_grad():
+        assert ((det(X * 3.0 + 1.0)[:, 0] > 0.5).float() == y).float().mean() > 0.97
+    with pytest.raises(ValueError, match="positive and negative"):
+        fit_exit_detector(ExitDetector(5), X, torch.zeros(400))
+
+    # the gate on a hand-set detector: p[t] = sigmoid(10 (f - 0.5)) on one feature
+    from tensordict import TensorDict
+
+    det = ExitDetector(1)
+    with torch.no_grad():
+        det.linear.weight.fill_(10.0)
+        det.linear.bias.fill_(-5.0)
+    gate = ExitGate(det, ["whole"], threshold=0.5, confirm=2)
+    f = [0.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0]  # one done frame, then two in a row (set), then raw frames
+    count, flags = None, []
+    for t, v in enumerate(f):
+        td = TensorDict({("observation", "feature", "whole"): torch.tensor([[v]]),
+                         "is_init": torch.tensor([[t == 0 or t == 7]])}, batch_size=[1])
+        if count is not None:
+            td.set(("exit", "count"), count)
+        gate(td)
+        count = td.get(("next", "exit", "count"))
+        flags.append(float(td.get(("exit", "flag"))))
+    # set on the second consecutive done frame, latched through raw-looking frames, reset by is_init
+    assert flags == [0, 0, 0, 0, 1, 1, 1, 0]
+
+
+def test_layout_feedback_and_model_with_the_flag():
+    cfg = tiny_model_config()
+    cfg.exit_flag = True
+    layout = io_layout(cfg)
+    assert layout[-1] == ("exit", 68, 69) and [m for m, _, _ in layout][-2] == "motor"
+    alpha = feedback_vector(layout, cfg.feedback)
+    assert alpha[-1] == 0.0 and alpha[-2] == cfg.feedback.motor
+    from egg_agent.policy.model import build_model
+
+    model = build_model(cfg)
+    assert model.exit_detector.linear.in_features == 50
+    assert "exit_detector.linear.weight" in model.state_dict()
+    for bad, key in ((dict(exit_threshold=1.0), "exit_threshold"), (dict(exit_confirm_steps=0), "exit_confirm_steps"),
+                     (dict(modalities=["torque", "motor"]), "exit_flag")):
+        c = tiny_model_config()
+        c.exit_flag = True
+        for k, v in bad.items():
+            setattr(c, k, v)
+        with pytest.raises(ConfigError, match=key):
+            validate(c)
+
+
+@pytest.fixture(scope="module")
+def home_demos(tmp_path_factory):
+    root = tmp_path_factory.mktemp("home") / "demos"
+    collect_plan(make_schedule(["plain", "corn"], [190], 1), root, env_overrides=HOME_ENV, show_progress=False,
+                 frames_per_worker=8)
+    return root
+
+
+SIZES = ["model.cae.image_size=32", "data.image_size=32", "model.cae.fc_hidden=16", "model.mtrnn.cf_size=8",
+         "model.mtrnn.cs_size=3", "train.cae_epochs=1", "train.mtrnn_epochs=3", "train.progress=false"]
+
+
+@pytest.mark.slow
+def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
+    from egg_agent.data import EggDataset
+
+    ds = EggDataset(home_demos)
+    assert all(e["outcome"]["end"] == "home" for e in ds.episodes)
+    r = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "train.exit_lead_steps=5")
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = r.summary
+    assert s["io_dim"] == 69 and "exit detector:" in r.stderr
+    d = s["exit_detector"]
+    steps_before_home = sum(int(np.argmax(ds.load_episode(i, with_features=False).get("expert_phase").numpy()
+                                          == PHASE_ID["return"])) for i in range(len(ds)))
+    assert d["frames"] == steps_before_home and d["positives"] == 5 * len(ds) and d["demos"] == len(ds)
+    assert d["demos_flag_set"] == len(ds) and abs(d["flag_minus_home_step_mean"]) <= 5  # on the demos' own frames
+    ck = torch.load(r.run_dir / "checkpoints" / "final.pt", weights_only=True)
+    assert ck["model"]["exit_detector.linear.weight"].abs().sum() > 0  # fitted, not the zero init
+
+    env = [f"env.{k}={v}" for k, v in HOME_ENV.items() if k != "time_limit_steps"] + ["env.time_limit_steps=60"]
+    ev = cli("evaluate", f"eval.checkpoint={r.run_dir}", *env, "eval.ingredients=[plain]", "eval.heats=[190]",
+             "eval.trials=1", "eval.progress=false", "eval.arrays_per_condition=1", "eval.figures=false")
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    rec = json.loads((ev.run_dir / "episodes.jsonl").read_text().splitlines()[0])
+    arr = np.load(ev.run_dir / rec["arrays"])
+    flag, p = arr["input"][:, -1], arr["exit_prob"][:, 0]
+    assert set(np.unique(flag)) <= {0.0, 1.0} and np.all(np.diff(flag) >= 0)  # set once, then latched
+    # the gate's rule on the recorded probabilities: set after 3 consecutive frames above 0.5
+    run, want = 0, []
+    for v in p:
+        run = run if run >= 3 else (run + 1 if v > 0.5 else 0)
+        want.append(float(run >= 3))
+    assert flag.tolist() == want and flag[-1] == 1.0  # the egg cooks within the episode: the flag is set
+
+    bad = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "policy=act")
+    assert bad.returncode == 2 and "model.exit_flag" in bad.stderr.strip().splitlines()[-1]
+    real = cli("train", "+experiment=smoke", "model.exit_flag=true")
+    assert real.returncode != 0 and "Traceback" not in real.stderr and "expert_phase" in real.stderr.strip().splitlines()[-1]
