@@ -282,6 +282,14 @@ class EvalConfig:
     #: the relabeller's check (DAgger): the policy drives the first N steps, then a scripted expert synced to
     #: the arm's actual state takes over for the rest of the episode (null: off)
     takeover_step: Optional[int] = None
+    #: ``model.exit_flag`` checkpoints only (egg_agent/policy/exit_flag.py): the exit detector's threshold in
+    #: place of the trained ``model.exit_threshold`` (null: as trained; a row of its own,
+    #: ``<experiment>@eval.exit_threshold(<v>)``), for choosing it on validation seeds
+    exit_threshold: Optional[float] = None
+    #: a diagnostic, privileged (null: off): a frame counts as "done" where the sim's mean doneness (the scene
+    #: measure) is >= this, in place of the detector (the confirmation and the latch as deployed): what the
+    #: policy does when the exit is read right. Turns on eval.scene_measures; row ``<experiment>@exit_oracle(<v>)``
+    exit_oracle: Optional[float] = None
     #: sensor faults on what the policy reads (not in the paper, issue 20; [] = none): a list of
     #: ``{modality, kind, start, duration, std, delay, region}`` (egg_agent/rollout/faults.py: modality
     #: image_whole|image_trimmed|torque|tactile|motor; kind zero|freeze|noise|delay|occlude; start 0, duration
@@ -538,6 +546,10 @@ def validate(cfg: DictConfig) -> None:
     _check(e.ensemble_mode in ENSEMBLE_MODES, "eval.ensemble_mode", f"one of {list(ENSEMBLE_MODES)}", e.ensemble_mode)
     _check(e.takeover_step is None or e.takeover_step >= 0, "eval.takeover_step", "an integer >= 0 or null",
            e.takeover_step)
+    _check(e.exit_threshold is None or 0.0 < e.exit_threshold < 1.0, "eval.exit_threshold",
+           "a probability in (0, 1) or null (as trained)", e.exit_threshold)
+    _check(e.exit_oracle is None or 0.0 < e.exit_oracle <= 1.0, "eval.exit_oracle", "a doneness in (0, 1] or null",
+           e.exit_oracle)
     from egg_agent.rollout.faults import parse_faults
 
     parse_faults(e.faults)

@@ -143,7 +143,34 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
         want.append(float(run >= 3))
     assert flag.tolist() == want and flag[-1] == 1.0  # the egg cooks within the episode: the flag is set
 
+    # the privileged diagnostic: the gate reads the sim's mean doneness (scene measures turned on) in place of p
+    orc = cli("evaluate", f"eval.checkpoint={r.run_dir}", *env, "eval.ingredients=[plain]", "eval.heats=[190]",
+              "eval.trials=1", "eval.progress=false", "eval.arrays_per_condition=1", "eval.figures=false",
+              "eval.exit_oracle=0.2")
+    assert orc.returncode == 0, orc.stderr[-3000:]
+    assert orc.summary["experiment"].endswith("@exit_oracle(0.2)") and orc.summary["exit_override"] == {"exit_oracle": 0.2}
+    rec = json.loads((orc.run_dir / "episodes.jsonl").read_text().splitlines()[0])
+    arr = np.load(orc.run_dir / rec["arrays"])
+    done, flag = arr["doneness"][:, 0], arr["input"][:, -1]
+    first = next(t for t in range(2, len(done)) if (done[t - 2:t + 1] >= 0.2).all())
+    assert flag[:first].max() == 0.0 and flag[first:].min() == 1.0
+    thr = cli("evaluate", f"eval.checkpoint={r.run_dir}", *env, "eval.ingredients=[plain]", "eval.heats=[190]",
+              "eval.trials=1", "eval.progress=false", "eval.figures=false", "eval.exit_threshold=0.3")
+    assert thr.returncode == 0 and thr.summary["experiment"].endswith("@eval.exit_threshold(0.3)"), thr.stderr[-3000:]
+
     bad = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "policy=act")
     assert bad.returncode == 2 and "model.exit_flag" in bad.stderr.strip().splitlines()[-1]
     real = cli("train", "+experiment=smoke", "model.exit_flag=true")
     assert real.returncode != 0 and "Traceback" not in real.stderr and "expert_phase" in real.stderr.strip().splitlines()[-1]
+
+
+def test_exit_overrides_need_a_model_with_the_flag(cli, tmp_path):
+    from tests.helpers import TINY_ENV, tiny_checkpoint
+
+    ck = tiny_checkpoint(tmp_path / "ck.pt")
+    bad = cli("evaluate", f"eval.checkpoint={ck}", *TINY_ENV, "eval.ingredients=[plain]", "eval.heats=[190]",
+              "eval.trials=1", "eval.progress=false", "eval.figures=false", "eval.exit_oracle=0.99")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr[-2000:]
+    assert "eval.exit_oracle" in bad.stderr and "no exit flag" in bad.stderr
+    rng = cli("evaluate", f"eval.checkpoint={ck}", "eval.exit_threshold=1.5")
+    assert rng.returncode == 2 and "eval.exit_threshold" in rng.stderr.strip().splitlines()[-1]

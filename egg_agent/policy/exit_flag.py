@@ -28,6 +28,8 @@ from torch import nn
 FLAG_KEY = ("exit", "flag")
 PROB_KEY = ("exit", "prob")
 COUNT_KEY = ("exit", "count")
+#: the sim's mean doneness (``eval.scene_measures``), read by the privileged oracle gate only
+DONENESS_KEY = ("info", "doneness")
 #: the expert's phases (envs.expert.PHASES) in which the flag is set
 FLAG_PHASES = ("return", "hold")
 
@@ -73,14 +75,20 @@ class ExitDetector(nn.Module):
 class ExitGate(TensorDictModuleBase):
     """Deployment: the features of ``views`` -> p[t] (``("exit", "prob")``), the count of consecutive frames
     with p > ``threshold`` (state ``("exit", "count")``, capped at ``confirm``: once there it stays) and the
-    flag ``("exit", "flag")`` = count >= ``confirm``. A missing state or ``is_init`` starts the count at 0."""
+    flag ``("exit", "flag")`` = count >= ``confirm``. A missing state or ``is_init`` starts the count at 0.
+    ``oracle`` (a diagnostic, ``eval.exit_oracle``): a frame counts where the sim's mean doneness
+    ``("info", "doneness")`` is >= it, in place of p > threshold (p is still written)."""
 
-    def __init__(self, detector: ExitDetector, views: list[str], threshold: float, confirm: int):
+    def __init__(self, detector: ExitDetector, views: list[str], threshold: float, confirm: int,
+                 oracle: float | None = None):
         super().__init__()
         self.detector = detector
         self.views = list(views)
         self.threshold, self.confirm = float(threshold), int(confirm)
+        self.oracle = None if oracle is None else float(oracle)
         self.in_keys = [("observation", "feature", v) for v in self.views] + [COUNT_KEY, "is_init"]
+        if self.oracle is not None:
+            self.in_keys.append(DONENESS_KEY)
         self.out_keys = [PROB_KEY, FLAG_KEY, ("next", *COUNT_KEY)]
 
     def forward(self, td):
@@ -92,7 +100,14 @@ class ExitGate(TensorDictModuleBase):
         if init is not None:
             count = count * (~init.reshape(p.shape).to(torch.bool)).to(p.dtype)
         latched = count >= self.confirm
-        count = torch.where(latched, count, torch.where(p > self.threshold, count + 1.0, torch.zeros_like(count)))
+        if self.oracle is None:
+            done = p > self.threshold
+        else:
+            doneness = td.get(DONENESS_KEY, None)
+            if doneness is None:
+                raise KeyError(f"exit oracle: no {DONENESS_KEY} in the policy's input (evaluate with eval.scene_measures=true)")
+            done = doneness.to(p.dtype).reshape(p.shape) >= self.oracle
+        count = torch.where(latched, count, torch.where(done, count + 1.0, torch.zeros_like(count)))
         td.set(PROB_KEY, p)
         td.set(FLAG_KEY, (count >= self.confirm).to(p.dtype))
         td.set(("next", *COUNT_KEY), count)

@@ -156,7 +156,7 @@ class MotorAction(nn.Module):
 def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None = None,
                    image_input: str | None = None, inference: bool = False,
                    inference_weights: str | None = None, clip: bool = False,
-                   exit_source: str = "detector") -> TensorDictSequential:
+                   exit_source: str = "detector", exit_oracle: float | None = None) -> TensorDictSequential:
     """normalise -> (CAE encoders) -> T[t]: the part of the policy in front of the MTRNN.
 
     Training can run it on a [B, T] tensordict of demonstrations to get T (``("mtrnn", "input")``).
@@ -170,7 +170,9 @@ def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | N
     ``clip``: sensor values outside the training range are clamped to it (:class:`NormalizeSensors`).
     ``exit_source`` (``model.exit_flag`` only): where the exit flag comes from -- "detector" (the policy:
     :class:`~egg_agent.policy.exit_flag.ExitGate` on the features) or "phase" (training: the demos'
-    ``expert_phase``, :class:`~egg_agent.policy.exit_flag.PhaseFlag`).
+    ``expert_phase``, :class:`~egg_agent.policy.exit_flag.PhaseFlag`); ``exit_oracle`` (a diagnostic,
+    ``eval.exit_oracle``): the gate counts a frame as done where the sim's mean doneness ``("info",
+    "doneness")`` is >= it, in place of the detector.
     """
     image_input = cfg.image_input if image_input is None else image_input
     layout = io_layout(cfg)
@@ -197,7 +199,7 @@ def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | N
             if model is None:
                 raise ValueError("make_io_module: model.exit_flag needs the model (its exit detector)")
             views = [IMAGE_VIEWS[m] for m, _, _ in layout if m in IMAGE_VIEWS]
-            parts.append(ExitGate(model.exit_detector, views, cfg.exit_threshold, cfg.exit_confirm_steps))
+            parts.append(ExitGate(model.exit_detector, views, cfg.exit_threshold, cfg.exit_confirm_steps, exit_oracle))
         else:
             raise ValueError(f"exit_source: expected 'detector' or 'phase', got {exit_source!r}")
     parts.append(AssembleIO(layout))
@@ -206,7 +208,8 @@ def make_io_module(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | N
 
 def make_policy(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None = None,
                 image_input: str | None = None, inference: bool = False,
-                inference_weights: str | None = None, clip: bool = False) -> TensorDictSequential:
+                inference_weights: str | None = None, clip: bool = False,
+                exit_oracle: float | None = None) -> TensorDictSequential:
     """The full policy (a new :class:`EggModel` from ``cfg`` when ``model`` is None).
 
     Writes ``"action"`` (radians) and the MTRNN outputs/state keys; needs ``"is_init"`` (InitTracker)
@@ -218,7 +221,7 @@ def make_policy(cfg: ModelConfig, normalizer: Normalizer, model: EggModel | None
     model's own (fp32, shared) and ``model`` is left unchanged. Inference only: do not train it.
     """
     model = build_model(cfg) if model is None else model
-    io = make_io_module(cfg, normalizer, model, image_input, inference, inference_weights, clip)
+    io = make_io_module(cfg, normalizer, model, image_input, inference, inference_weights, clip, exit_oracle=exit_oracle)
     if model.policy_name != "mtrnn":  # another algorithm: its actor writes the normalised motor command
         from egg_agent.policy.act import MOTOR_KEY
 
@@ -275,7 +278,8 @@ def with_feedback(model_cfg, overrides: Mapping[str, float] | None):
 
 def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_location="cpu",
                            inference: bool = True, inference_weights: str | None = None,
-                           feedback: Mapping[str, float] | None = None, out_of_range: str | None = None):
+                           feedback: Mapping[str, float] | None = None, out_of_range: str | None = None,
+                           exit_threshold: float | None = None, exit_oracle: float | None = None):
     """``(policy, model, model_cfg, normalizer)`` from a checkpoint file or an already loaded dict.
 
     The policy is the deployed one (``make_policy(..., inference=True)``: big CAE FC weights compressed
@@ -295,7 +299,9 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
 
     A model trained with ``data.out_of_range=clip`` clamps its sensor inputs to the training range
     (:class:`NormalizeSensors`), as its held-out data were read; ``out_of_range`` ("keep" | "clip") replaces
-    the trained choice (``eval.out_of_range``).
+    the trained choice (``eval.out_of_range``). ``exit_threshold`` / ``exit_oracle`` (``model.exit_flag``
+    models only; ``eval.exit_threshold`` / ``eval.exit_oracle``): the exit gate's threshold in place of the
+    trained one / the privileged doneness rule in place of the detector (:func:`make_io_module`).
     """
     ckpt = path_or_ckpt
     if not isinstance(ckpt, Mapping):
@@ -305,6 +311,10 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
     policy_cfg = checkpoint_policy_config(ckpt)
     if feedback and policy_cfg is not None:
         raise ValueError(f"feedback: the checkpoint's policy is {policy_cfg.name}; Eq. 10's feedback rates are the MTRNN's")
+    if (exit_threshold is not None or exit_oracle is not None) and not model_cfg.exit_flag:
+        raise ValueError("eval.exit_threshold / eval.exit_oracle: the checkpoint's model has no exit flag (model.exit_flag)")
+    if exit_threshold is not None:
+        model_cfg = dataclasses.replace(model_cfg, exit_threshold=float(exit_threshold))
     normalizer = Normalizer.from_state_dict(ckpt["normalizer"])
     with torch.device("meta"):
         model = build_model(model_cfg, policy_cfg)
@@ -326,5 +336,5 @@ def load_policy_checkpoint(path_or_ckpt, image_input: str | None = None, map_loc
     model.eval()
     if inference or policy is None:
         policy = make_policy(model_cfg, normalizer, model, image_input, inference=inference,
-                             inference_weights=inference_weights, clip=clip)
+                             inference_weights=inference_weights, clip=clip, exit_oracle=exit_oracle)
     return policy, model, model_cfg, normalizer

@@ -60,14 +60,14 @@ class EvalPolicy(torch.nn.Module):
 
     def __init__(self, ckpt_path: str | list[str] | None, kind: str = "model", threads: int = 1,
                  feedback: dict | None = None, faults: list | None = None, out_of_range: str | None = None,
-                 ensemble_mode: str = "mean"):
+                 ensemble_mode: str = "mean", exit_gate: dict | None = None):
         super().__init__()
         torch.set_num_threads(int(threads))
         self.kind = kind
         self.policy = None
         if kind == "model":
             paths = [str(p) for p in ckpt_path] if isinstance(ckpt_path, (list, tuple)) else [str(ckpt_path)]
-            members = [self._load(p, feedback, faults, out_of_range) for p in paths]
+            members = [self._load(p, feedback, faults, out_of_range, exit_gate) for p in paths]
             if len(members) == 1:
                 self.policy = members[0][0]
             else:
@@ -80,10 +80,11 @@ class EvalPolicy(torch.nn.Module):
             self.policy.eval()
 
     @staticmethod
-    def _load(path: str, feedback, faults, out_of_range):
+    def _load(path: str, feedback, faults, out_of_range, exit_gate=None):
         from egg_agent.policy.model import load_policy_checkpoint
 
-        policy, model, *_ = load_policy_checkpoint(path, image_input="image", feedback=feedback, out_of_range=out_of_range)
+        policy, model, *_ = load_policy_checkpoint(path, image_input="image", feedback=feedback, out_of_range=out_of_range,
+                                                   **(exit_gate or {}))
         if faults:  # eval.faults: on what the policy reads (egg_agent/rollout/faults.py)
             from egg_agent.rollout.faults import FaultyPolicy, parse_faults
 
@@ -101,11 +102,11 @@ class EvalPolicy(torch.nn.Module):
 
 def make_eval_policy(ckpt_path: str | list[str] | None, kind: str = "model", threads: int = 1,
                      feedback: dict | None = None, faults: list | None = None,
-                     out_of_range: str | None = None, ensemble_mode: str = "mean") -> EvalPolicy:
+                     out_of_range: str | None = None, ensemble_mode: str = "mean", exit_gate: dict | None = None) -> EvalPolicy:
     """Policy factory for the collector workers (each loads the checkpoint itself; a list: an ensemble);
     ``faults``: the ``eval.faults`` entries as plain dicts; ``out_of_range``: ``eval.out_of_range`` (None:
-    as trained)."""
-    return EvalPolicy(ckpt_path, kind, threads, feedback, faults, out_of_range, ensemble_mode)
+    as trained); ``exit_gate``: ``{"exit_threshold", "exit_oracle"}`` of ``eval`` (``model.exit_flag`` models)."""
+    return EvalPolicy(ckpt_path, kind, threads, feedback, faults, out_of_range, ensemble_mode, exit_gate)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -402,7 +403,7 @@ def eval_key(cfg: DictConfig) -> str:
     for k in ("checkpoint", "workers", "progress", "figures", "video", "demo_dataset", "threads", "chunk_steps"):
         ev.pop(k, None)
     for k, off in (("faults", []), ("scene_measures", False), ("ensemble", []),
-                   ("ensemble_mode", "mean")):  # keys added later, at their defaults: the key of
+                   ("ensemble_mode", "mean"), ("exit_threshold", None), ("exit_oracle", None)):  # keys added later, at their defaults: the key of
         if ev.get(k) == off:  # an evaluation without them is the one it had before they existed
             ev.pop(k)
     blob = json.dumps({"eval": ev, "env": to_container(cfg.env)}, sort_keys=True)
@@ -441,6 +442,14 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
             experiment = f"{experiment}@eval.out_of_range({out_of_range})"
         if e.takeover_step is not None:  # the expert finishes the episode: its own row too
             experiment = f"{experiment}@takeover({int(e.takeover_step)})"
+        if (e.exit_threshold is not None or e.exit_oracle is not None) and not getattr(model_cfg, "exit_flag", False):
+            raise ConfigError(f"eval.exit_threshold / eval.exit_oracle: {ck_path} has no exit flag (train with model.exit_flag=true)")
+        if e.exit_threshold is not None:  # another gate than the trained one: its own row
+            experiment = f"{experiment}@eval.exit_threshold({float(e.exit_threshold):g})"
+        if e.exit_oracle is not None:  # the privileged diagnostic: its own row
+            experiment = f"{experiment}@exit_oracle({float(e.exit_oracle):g})"
+    exit_kw = {k: float(e[k]) for k in ("exit_threshold", "exit_oracle") if e.policy == "model" and e[k] is not None}
+    scene_measures = bool(e.scene_measures) or "exit_oracle" in exit_kw  # the oracle reads the sim's doneness
     faults = parse_faults(e.faults) if e.policy == "model" else []
     for i, f in enumerate(faults):
         if f.modality not in model_cfg.modalities:
@@ -456,7 +465,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
                              trial_major=False)
     policy_kw = dict(ckpt_path=members or ck_path, kind=str(e.policy), threads=int(e.threads), feedback=fb_over or None,
                      faults=[f.record() for f in faults] or None,
-                     out_of_range=out_of_range, ensemble_mode=str(e.ensemble_mode))
+                     out_of_range=out_of_range, ensemble_mode=str(e.ensemble_mode), exit_gate=exit_kw or None)
     # head-camera frames are kept for the first episode (CAE figure, video) and the first video_episodes
     n_img = max(int(e.video_episodes) if e.video else 0, 1 if (e.figures or e.video or e.arrays_per_condition > 0) else 0)
     keep_images = {schedule[i].index for i in range(min(len(schedule), n_img))}
@@ -464,7 +473,7 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
     expert = to_container(cfg.collect.expert)
     acc = run_episodes(schedule, env_cfg, policy_kw, e.workers, e.chunk_steps, sizes, safety, keep_images,
                        bool(e.progress), int(e.threads), expert, tuple(cfg.collect.random_duration),
-                       e.takeover_step if e.policy == "model" else None, bool(e.scene_measures))
+                       e.takeover_step if e.policy == "model" else None, scene_measures)
     frames_ep = schedule[0].index if keep_images else None
     records = write_records(run_dir, schedule, acc, int(e.arrays_per_condition), frames_ep,
                             faults=[f.record() for f in faults])
@@ -485,6 +494,8 @@ def evaluate(cfg: DictConfig, run_dir: Path) -> dict:
                # the sensor range the policy read: "keep" | "clip" (eval.out_of_range, or as trained); null for a baseline
                "out_of_range": out_of_range, "faults": [f.record() for f in faults], "faults_label": fault_label(faults),
                "takeover_step": e.takeover_step if e.policy == "model" else None,
+               # model.exit_flag: the gate's eval.exit_threshold / eval.exit_oracle, where set
+               "exit_override": exit_kw,
                "eval_key": eval_key(cfg), "test_seeds": sorted({int(x.seed) for x in schedule}),
                **summarize(records, run_dir, title)}
     if e.figures or e.video:
