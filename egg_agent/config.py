@@ -33,6 +33,22 @@ PROBE_TARGETS = ("doneness", "turner_tip")
 
 
 @dataclass
+class ExitRelabelConfig:
+    """``train.exit_relabel`` (``model.exit_flag`` only; not in the paper, off by default): after the mtrnn
+    stage the trained policy runs closed loop on validation seeds (``2,000,000 + 1000 * seed + 100 + trial``:
+    apart from ``train.select``'s, the demo and the test seeds) with the scene measures on; each frame it sees
+    before its flag is set is labelled by the privileged rule "the egg's mean doneness >= ``doneness``" (the
+    expert goes home at about 0.99), and the exit detector is refitted on the demos' frames and these. The
+    detector then learns the egg on the policy's own frames, which the demos' frames do not show
+    (DAgger's idea applied to the exit decision alone; the MTRNN is not retrained)."""
+
+    #: episodes per condition of collect.ingredients x collect.heats (0: off)
+    trials: int = 0
+    workers: int = 2
+    doneness: float = 0.99
+
+
+@dataclass
 class SelectConfig:
     """``train.select``: rollout-based checkpoint selection (robomimic's practice; not in the paper, off by
     default). Every ``every`` MTRNN (and DAgger) epochs the current policy runs closed loop on validation
@@ -115,6 +131,7 @@ class TrainConfig:
     #: ``model.exit_flag``'s detector (egg_agent/policy/exit_flag.py): positive are a demo's last
     #: ``exit_lead_steps`` frames before its way home, negative its earlier frames (the way home is left out)
     exit_lead_steps: int = 10
+    exit_relabel: ExitRelabelConfig = field(default_factory=ExitRelabelConfig)
     #: clip the global gradient norm (0 = off)
     grad_clip: float = 0.0
     #: hold at the end (not in the paper; 0 = off): every demo is extended by this many steps that repeat its
@@ -498,6 +515,12 @@ def validate(cfg: DictConfig) -> None:
            "{} with train.dagger (the mtrnn stage's demos only, for now)", dict(t.phase_weights or {}))
     _check(t.end_hold_steps >= 0, "train.end_hold_steps", "an integer >= 0 (0 = off)", t.end_hold_steps)
     _check(t.exit_lead_steps >= 1, "train.exit_lead_steps", "a positive integer", t.exit_lead_steps)
+    xr = t.exit_relabel
+    _check(xr.trials >= 0, "train.exit_relabel.trials", "an integer >= 0 (0: off)", xr.trials)
+    _check(xr.workers >= 1, "train.exit_relabel.workers", "a positive integer", xr.workers)
+    _check(0.0 < xr.doneness <= 1.0, "train.exit_relabel.doneness", "a doneness in (0, 1]", xr.doneness)
+    _check(not (xr.trials and not cfg.model.exit_flag), "train.exit_relabel.trials",
+           "0 without model.exit_flag (it refits the exit detector)", xr.trials)
     _check(not (cfg.model.exit_flag and "dagger" in t.stages and t.dagger.rounds > 0), "model.exit_flag",
            "false with train.dagger (the demos' phases set the flag; DAgger's rollouts have none, for now)", True)
     for k, v in (t.loss_weights or {}).items():

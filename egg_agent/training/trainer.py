@@ -314,7 +314,7 @@ class Trainer:
             raise ConfigError("train.stages: the mtrnn stage needs image features: add 'features' (and 'cae')")
         if self.policy_stage != "mtrnn":
             return self.stage_policy()
-        if self.model_cfg.exit_flag:
+        if self.model_cfg.exit_flag and "exit_relabel" not in self.history:
             self.fit_exit_detector()
         T, target, mask = self.demo_sequences()
         opt = torch.optim.Adam(self.model.mtrnn.parameters(), lr=t.lr, weight_decay=float(t.weight_decay))
@@ -334,6 +334,8 @@ class Trainer:
             b = self.history["validation_best"]
             note(f"validation: the MTRNN takes epoch {b['epoch'][-1]:.0f}'s weights (validation error "
                  f"{b['total'][-1]:.5f}; last epoch {self.history['validation']['total'][-1]:.5f})")
+        if self.model_cfg.exit_flag and int(t.exit_relabel.trials) > 0:
+            self.relabel_exit_detector()
         self.done.append("mtrnn")
 
     def fit_mtrnn(self, stage: str, T, target, mask, opt, start: int, epochs: int, offset: int = 0,
@@ -523,20 +525,70 @@ class Trainer:
         note(f"select: {stage} epoch {epoch}: validation success {rate:.0%} (bad particles {bad:.1f}); "
              f"best {best['success_rate'][-1]:.0%} at epoch {best['epoch'][-1]:.0f}")
 
+    def demo_exit_frames(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The exit detector's demo frames: the CAE features [N, F] of the frames before each way home and
+        their labels [N] (:func:`~egg_agent.policy.exit_flag.detector_labels`)."""
+        from egg_agent.policy.exit_flag import detector_labels
+
+        views = self.image_views()
+        td, mask = self.ds.padded_episodes(keys=["expert_phase"] + [("observation", "feature", v) for v in views])
+        f = torch.cat([td.get(("observation", "feature", v)).to(torch.float32) for v in views], -1)
+        label, use = detector_labels(td.get("expert_phase"), mask, int(self.cfg.train.exit_lead_steps))
+        return f[use], label[use]
+
+    def relabel_exit_detector(self) -> dict:
+        """``train.exit_relabel``: the trained policy closed loop on validation seeds (scene measures on); its
+        frames before its flag is set, labelled by the sim's mean doneness >= ``doneness``, join the demos'
+        and the detector is refitted. The rollouts' outcome and the refit go to the history
+        (``exit_relabel``); the checkpoints that follow hold the refitted detector."""
+        from egg_agent.policy.exit_flag import fit_exit_detector
+        from egg_agent.policy.registry import state_sizes_of
+        from egg_agent.rollout.episodes import VALIDATION_BASE, make_schedule
+        from egg_agent.rollout.evaluate import env_config_for, episode_arrays, run_episodes
+
+        r = self.cfg.train.exit_relabel
+        path = self.save("mtrnn", int(self.epochs.get("mtrnn", 0)), {})
+        schedule = make_schedule(list(self.cfg.collect.ingredients), [float(h) for h in self.cfg.collect.heats],
+                                 int(r.trials), seed=int(self.cfg.seed), base=VALIDATION_BASE, mode="policy",
+                                 first_trial=100)
+        note(f"exit relabel: {len(schedule)} closed-loop episodes on validation seeds "
+             f"({schedule[0].seed}..{schedule[-1].seed}), frames labelled by mean doneness >= {float(r.doneness):g}")
+        acc = run_episodes(schedule, env_config_for(self.cfg, self.model_cfg),
+                           dict(ckpt_path=str(path), kind="model", threads=1), int(r.workers), 64,
+                           state_sizes_of(self.model), to_container(self.cfg.eval.safety), scene_measures=True)
+        feats, labels = [], []
+        for spec in schedule:
+            a = episode_arrays(acc, spec.index)
+            before = a["input"][:, -1] == 0.0  # the frames before the flag is set (after it: the way home)
+            f = np.concatenate([a[f"feature_{v}"] for v in self.image_views()], -1)[before]
+            feats.append(torch.as_tensor(f, dtype=torch.float32))
+            labels.append(torch.as_tensor(a["doneness"][before, 0] >= float(r.doneness), dtype=torch.float32))
+        demo_f, demo_y = self.demo_exit_frames()
+        roll_f, roll_y = torch.cat(feats), torch.cat(labels)
+        fit = fit_exit_detector(self.model.exit_detector, torch.cat([demo_f, roll_f]), torch.cat([demo_y, roll_y]))
+        outs = [acc.outcome[s.index] for s in schedule]
+        stats = {"episodes": len(schedule), "success_rate": sum(bool(o["success"]) for o in outs) / len(outs),
+                 "home": sum(o["end"] == "home" for o in outs), "rollout_frames": int(roll_y.numel()),
+                 "rollout_positives": int(roll_y.sum()), **{f"refit_{k}": v for k, v in fit.items()}}
+        self.history["exit_relabel"] = {k: [v] for k, v in stats.items()}
+        note(f"exit relabel: the policy succeeded {stats['success_rate']:.0%} before it ({stats['home']} home); "
+             f"{stats['rollout_positives']} of {stats['rollout_frames']} of its frames done; detector refitted on "
+             f"{fit['frames']} frames (training accuracy {fit['train_accuracy']:.3f})")
+        return stats
+
     def fit_exit_detector(self) -> dict:
         """``model.exit_flag``: fit the exit detector on the demos' CAE features (the frames before each way
         home; positive its last ``train.exit_lead_steps``: :func:`~egg_agent.policy.exit_flag.detector_labels`)
         and record the fit, and per demo the step the fitted gate would set the flag at against the step the
         expert went home at, in the history (``exit_detector``). Deterministic, so a resumed run refits the same."""
-        from egg_agent.policy.exit_flag import detector_labels, fit_exit_detector, phase_flag
+        from egg_agent.policy.exit_flag import fit_exit_detector, phase_flag
 
         views = self.image_views()
         td, mask = self.ds.padded_episodes(keys=["expert_phase"] + [("observation", "feature", v) for v in views])
         f = torch.cat([td.get(("observation", "feature", v)).to(torch.float32) for v in views], -1)
         phases = td.get("expert_phase")
-        label, use = detector_labels(phases, mask, int(self.cfg.train.exit_lead_steps))
         try:
-            fit = fit_exit_detector(self.model.exit_detector, f[use], label[use])
+            fit = fit_exit_detector(self.model.exit_detector, *self.demo_exit_frames())
         except ValueError as err:
             raise DataError(f"{self.ds.root}: {err} (model.exit_flag: the demos must go home)") from None
         # per demo: where the gate (threshold, confirmation) would set the flag on the demo's own frames
@@ -929,7 +981,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                    for s in ("cae", "mtrnn", "dagger") if s in stages},
         "final_loss": {s: {k: v[-1] for k, v in h.items()} for s, h in trainer.history.items()
                        if s not in ("dagger_rounds", "selection", "selection_best", "validation", "validation_best",
-                                 "validation_hold", "exit_detector")},
+                                 "validation_hold", "exit_detector", "exit_relabel")},
         "checkpoint": str(final),
         "cae_from": cae_from,  # the checkpoint whose CAEs this run started from (train.cae_from)
         "modalities": model_cfg.modalities,
@@ -952,6 +1004,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         summary["validation"]["chosen"]["epoch"] = int(summary["validation"]["chosen"]["epoch"])
     if "exit_detector" in trainer.history:  # model.exit_flag: the detector's fit on the demos
         summary["exit_detector"] = {k: v[-1] for k, v in trainer.history["exit_detector"].items()}
+    if "exit_relabel" in trainer.history:  # train.exit_relabel: the policy's rollouts and the refit
+        summary["exit_relabel"] = {k: v[-1] for k, v in trainer.history["exit_relabel"].items()}
     if "dagger_rounds" in trainer.history:  # per round: its beta and how the mixed policy did in its rollouts
         summary["dagger"] = trainer.history["dagger_rounds"]
     next_step = {}
