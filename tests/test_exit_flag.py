@@ -158,16 +158,21 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
               "eval.trials=1", "eval.progress=false", "eval.figures=false", "eval.exit_threshold=0.3")
     assert thr.returncode == 0 and thr.summary["experiment"].endswith("@eval.exit_threshold(0.3)"), thr.stderr[-3000:]
 
-    # train.exit_relabel: the trained policy's own frames (validation seeds), labelled by the sim's doneness
+    # train.exit_relabel on the finished run (resumed): the trained policy's own frames (validation seeds),
+    # labelled by the sim's doneness, join the demos'; nothing else is trained again
     rl = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "train.exit_lead_steps=5",
-             *env, "collect.ingredients=[plain]", "collect.heats=[190]", "train.exit_relabel.trials=1",
-             "train.exit_relabel.workers=1", "train.exit_relabel.doneness=0.2")
+             f"train.resume={r.run_dir}", *env, "collect.ingredients=[plain]", "collect.heats=[190]",
+             "train.exit_relabel.trials=1", "train.exit_relabel.workers=1", "train.exit_relabel.doneness=0.2")
     assert rl.returncode == 0, rl.stderr[-3000:]
+    assert rl.summary["epochs"] == s["epochs"] and "exit relabel:" in rl.stderr
     x = rl.summary["exit_relabel"]
     assert x["episodes"] == 1 and 0 < x["rollout_positives"] < x["rollout_frames"] <= 60
     assert x["refit_frames"] == d["frames"] + x["rollout_frames"] and x["refit_positives"] == d["positives"] + x["rollout_positives"]
     refit = torch.load(rl.run_dir / "checkpoints" / "final.pt", weights_only=True)["model"]["exit_detector.linear.weight"]
-    assert not torch.equal(refit, ck["model"]["exit_detector.linear.weight"])  # refitted (same demos, same seed)
+    assert not torch.equal(refit, ck["model"]["exit_detector.linear.weight"])  # refitted
+    old_mtrnn = {k: v for k, v in ck["model"].items() if k.startswith("mtrnn.")}
+    new_model = torch.load(rl.run_dir / "checkpoints" / "final.pt", weights_only=True)["model"]
+    assert all(torch.equal(v, new_model[k]) for k, v in old_mtrnn.items())  # the MTRNN as it was
     assert "exit_relabel.trials" in cli("train", "train.exit_relabel.trials=1").stderr.strip().splitlines()[-1]
 
     bad = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "policy=act")

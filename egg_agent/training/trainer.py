@@ -334,8 +334,6 @@ class Trainer:
             b = self.history["validation_best"]
             note(f"validation: the MTRNN takes epoch {b['epoch'][-1]:.0f}'s weights (validation error "
                  f"{b['total'][-1]:.5f}; last epoch {self.history['validation']['total'][-1]:.5f})")
-        if self.model_cfg.exit_flag and int(t.exit_relabel.trials) > 0:
-            self.relabel_exit_detector()
         self.done.append("mtrnn")
 
     def fit_mtrnn(self, stage: str, T, target, mask, opt, start: int, epochs: int, offset: int = 0,
@@ -540,14 +538,16 @@ class Trainer:
         """``train.exit_relabel``: the trained policy closed loop on validation seeds (scene measures on); its
         frames before its flag is set, labelled by the sim's mean doneness >= ``doneness``, join the demos'
         and the detector is refitted. The rollouts' outcome and the refit go to the history
-        (``exit_relabel``); the checkpoints that follow hold the refitted detector."""
+        (``exit_relabel``); the checkpoints that follow hold the refitted detector. Runs after the stages,
+        once per run: ``train.resume=<a finished run> train.exit_relabel.trials=N`` applies it to a trained
+        policy without retraining anything."""
         from egg_agent.policy.exit_flag import fit_exit_detector
         from egg_agent.policy.registry import state_sizes_of
         from egg_agent.rollout.episodes import VALIDATION_BASE, make_schedule
         from egg_agent.rollout.evaluate import env_config_for, episode_arrays, run_episodes
 
         r = self.cfg.train.exit_relabel
-        path = self.save("mtrnn", int(self.epochs.get("mtrnn", 0)), {})
+        path = self.save("done", 0, {})
         schedule = make_schedule(list(self.cfg.collect.ingredients), [float(h) for h in self.cfg.collect.heats],
                                  int(r.trials), seed=int(self.cfg.seed), base=VALIDATION_BASE, mode="policy",
                                  first_trial=100)
@@ -969,6 +969,9 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
             continue
         torch.set_num_threads(int(t.threads) if stage in ("mtrnn", "dagger") else int(t.cae_threads) or default_threads)
         getattr(trainer, f"stage_{stage}")()
+    if (model_cfg.exit_flag and int(t.exit_relabel.trials) > 0 and "exit_relabel" not in trainer.history
+            and trainer.policy_stage in trainer.done):  # also on a finished run resumed with it (train.resume)
+        trainer.relabel_exit_detector()
     final = trainer.save("done", 0, {}, final=True)
     trainer.save("done", 0, {})
 
