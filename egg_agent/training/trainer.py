@@ -523,15 +523,23 @@ class Trainer:
         note(f"select: {stage} epoch {epoch}: validation success {rate:.0%} (bad particles {bad:.1f}); "
              f"best {best['success_rate'][-1]:.0%} at epoch {best['epoch'][-1]:.0f}")
 
-    def demo_exit_frames(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """The exit detector's demo frames: the CAE features [N, F] of the frames before each way home and
-        their labels [N] (:func:`~egg_agent.policy.exit_flag.detector_labels`)."""
+    def demo_exit_data(self):
+        """The demos' padded CAE features (``("observation", "feature", view)`` [B, L, F_view]), their mask
+        [B, L], the expert's phases [B, L] and the exit detector's ``(label, use)``
+        (:func:`~egg_agent.policy.exit_flag.detector_labels`), read once."""
         from egg_agent.policy.exit_flag import detector_labels
 
-        views = self.image_views()
-        td, mask = self.ds.padded_episodes(keys=["expert_phase"] + [("observation", "feature", v) for v in views])
-        f = torch.cat([td.get(("observation", "feature", v)).to(torch.float32) for v in views], -1)
-        label, use = detector_labels(td.get("expert_phase"), mask, int(self.cfg.train.exit_lead_steps))
+        keys = [("observation", "feature", v) for v in self.image_views()]
+        td, mask = self.ds.padded_episodes(keys=["expert_phase"] + keys)
+        phases = td.get("expert_phase")
+        label, use = detector_labels(phases, mask, int(self.cfg.train.exit_lead_steps))
+        return td.select(*keys), mask, phases, label, use
+
+    def demo_exit_frames(self, data=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The exit detector's demo frames: the CAE features [N, F] of the frames before each way home and
+        their labels [N] (from :meth:`demo_exit_data`, or ``data`` already read)."""
+        feats, _, _, label, use = self.demo_exit_data() if data is None else data
+        f = torch.cat([feats.get(("observation", "feature", v)).to(torch.float32) for v in self.image_views()], -1)
         return f[use], label[use]
 
     def relabel_exit_detector(self) -> dict:
@@ -581,29 +589,32 @@ class Trainer:
         home; positive its last ``train.exit_lead_steps``: :func:`~egg_agent.policy.exit_flag.detector_labels`)
         and record the fit, and per demo the step the fitted gate would set the flag at against the step the
         expert went home at, in the history (``exit_detector``). Deterministic, so a resumed run refits the same."""
-        from egg_agent.policy.exit_flag import fit_exit_detector, phase_flag
+        from egg_agent.policy.exit_flag import COUNT_KEY, FLAG_KEY, ExitGate, fit_exit_detector, phase_flag
 
-        views = self.image_views()
-        td, mask = self.ds.padded_episodes(keys=["expert_phase"] + [("observation", "feature", v) for v in views])
-        f = torch.cat([td.get(("observation", "feature", v)).to(torch.float32) for v in views], -1)
-        phases = td.get("expert_phase")
+        data = self.demo_exit_data()
+        feats, mask, phases, _, _ = data
         try:
-            fit = fit_exit_detector(self.model.exit_detector, *self.demo_exit_frames())
+            fit = fit_exit_detector(self.model.exit_detector, *self.demo_exit_frames(data))
         except ValueError as err:
             raise DataError(f"{self.ds.root}: {err} (model.exit_flag: the demos must go home)") from None
-        # per demo: where the gate (threshold, confirmation) would set the flag on the demo's own frames
+        # per demo: where the deployed gate (threshold, confirmation, latch) sets the flag on the demo's own frames
+        gate = ExitGate(self.model.exit_detector, self.image_views(), float(self.model_cfg.exit_threshold),
+                        int(self.model_cfg.exit_confirm_steps))
+        flags, count = [], None
         with torch.no_grad():
-            p = self.model.exit_detector(f)[..., 0]
-        on = (p > float(self.model_cfg.exit_threshold)) & mask
-        k = int(self.model_cfg.exit_confirm_steps)
-        run = torch.zeros_like(p)
-        for t in range(p.shape[1]):
-            run[:, t] = (run[:, t - 1] + 1) * on[:, t] if t else on[:, 0].float()
-        set_at = torch.where((run >= k).any(1), (run >= k).float().argmax(1), torch.full((p.shape[0],), -1))
+            for t in range(mask.shape[1]):
+                step = feats[:, t].clone().set("is_init", torch.full((mask.shape[0], 1), t == 0))
+                if count is not None:
+                    step.set(COUNT_KEY, count)
+                gate(step)
+                count = step.get(("next", *COUNT_KEY))
+                flags.append(step.get(FLAG_KEY)[:, 0].bool())
+        on = torch.stack(flags, 1) & mask
+        set_at = torch.where(on.any(1), on.float().argmax(1), torch.full((mask.shape[0],), -1))
         home = phase_flag(phases)[..., 0].bool() & mask
-        home_at = torch.where(home.any(1), home.float().argmax(1), torch.full((p.shape[0],), -1))
+        home_at = torch.where(home.any(1), home.float().argmax(1), torch.full((mask.shape[0],), -1))
         both = (set_at >= 0) & (home_at >= 0)
-        fit.update({"demos": int(p.shape[0]), "demos_flag_set": int((set_at >= 0).sum()),
+        fit.update({"demos": int(mask.shape[0]), "demos_flag_set": int((set_at >= 0).sum()),
                     "lead_steps": int(self.cfg.train.exit_lead_steps),
                     "flag_minus_home_step_mean": round(float((set_at - home_at)[both].float().mean()), 2) if both.any() else None,
                     "flag_before_home_minus_lead": int(((home_at - set_at) > int(self.cfg.train.exit_lead_steps))[both].sum())})
