@@ -40,12 +40,16 @@ class ExitRelabelConfig:
     before its flag is set is labelled by the privileged rule "the egg's mean doneness >= ``doneness``" (the
     expert goes home at about 0.99), and the exit detector is refitted on the demos' frames and these. The
     detector then learns the egg on the policy's own frames, which the demos' frames do not show
-    (DAgger's idea applied to the exit decision alone; the MTRNN is not retrained)."""
+    (DAgger's idea applied to the exit decision alone; the MTRNN is not retrained). ``rounds`` > 1 repeats
+    it with the refitted detector deciding the exit, aggregating every round's frames (DAgger's rounds):
+    round r (from 0) runs trials ``100 + r * trials ..``, so each round sees episodes of its own."""
 
     #: episodes per condition of collect.ingredients x collect.heats (0: off)
     trials: int = 0
     workers: int = 2
     doneness: float = 0.99
+    #: relabelling rounds (each refit on the demos' frames and all rounds' rollout frames so far)
+    rounds: int = 1
 
 
 @dataclass
@@ -519,6 +523,9 @@ def validate(cfg: DictConfig) -> None:
     _check(xr.trials >= 0, "train.exit_relabel.trials", "an integer >= 0 (0: off)", xr.trials)
     _check(xr.workers >= 1, "train.exit_relabel.workers", "a positive integer", xr.workers)
     _check(0.0 < xr.doneness <= 1.0, "train.exit_relabel.doneness", "a doneness in (0, 1]", xr.doneness)
+    _check(xr.rounds >= 1 and 100 + xr.rounds * xr.trials <= 1000, "train.exit_relabel.rounds",
+           "a positive integer with 100 + rounds * trials <= 1000 (the validation seeds of one training seed)",
+           xr.rounds)
     _check(not (xr.trials and not cfg.model.exit_flag), "train.exit_relabel.trials",
            "0 without model.exit_flag (it refits the exit detector)", xr.trials)
     _check(not (cfg.model.exit_flag and "dagger" in t.stages and t.dagger.rounds > 0), "model.exit_flag",

@@ -162,12 +162,19 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     # labelled by the sim's doneness, join the demos'; nothing else is trained again
     rl = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "train.exit_lead_steps=5",
              f"train.resume={r.run_dir}", *env, "collect.ingredients=[plain]", "collect.heats=[190]",
-             "train.exit_relabel.trials=1", "train.exit_relabel.workers=1", "train.exit_relabel.doneness=0.2")
+             "train.exit_relabel.trials=1", "train.exit_relabel.workers=1", "train.exit_relabel.doneness=0.2",
+             "train.exit_relabel.rounds=2")
     assert rl.returncode == 0, rl.stderr[-3000:]
-    assert rl.summary["epochs"] == s["epochs"] and "exit relabel:" in rl.stderr
-    x = rl.summary["exit_relabel"]
-    assert x["episodes"] == 1 and 0 < x["rollout_positives"] < x["rollout_frames"] <= 60
-    assert x["refit_frames"] == d["frames"] + x["rollout_frames"] and x["refit_positives"] == d["positives"] + x["rollout_positives"]
+    assert rl.summary["epochs"] == s["epochs"] and "exit relabel: round 2:" in rl.stderr
+    x, by = rl.summary["exit_relabel"], rl.summary["exit_relabel"]["by_round"]
+    assert x["episodes"] == 1 and by["round"] == [1, 2] and x["round"] == 2
+    assert all(0 < p < f <= 60 for p, f in zip(by["rollout_positives"], by["rollout_frames"]))
+    # each round's refit: the demos' frames and every round's rollout frames so far (DAgger's aggregation)
+    assert by["refit_frames"] == [d["frames"] + sum(by["rollout_frames"][:k + 1]) for k in range(2)]
+    assert x["refit_positives"] == d["positives"] + sum(by["rollout_positives"])
+    assert "(2000101..2000101)" in rl.stderr  # round 2 on validation seeds of its own (trial 101)
+    frames = torch.load(rl.run_dir / "checkpoints" / "final.pt", weights_only=True)["exit_frames"]
+    assert frames["features"].shape[0] == frames["labels"].numel() == sum(by["rollout_frames"])
     refit = torch.load(rl.run_dir / "checkpoints" / "final.pt", weights_only=True)["model"]["exit_detector.linear.weight"]
     assert not torch.equal(refit, ck["model"]["exit_detector.linear.weight"])  # refitted
     old_mtrnn = {k: v for k, v in ck["model"].items() if k.startswith("mtrnn.")}

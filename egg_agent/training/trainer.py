@@ -170,6 +170,8 @@ class Trainer:
         self.resume = resume
         #: the MTRNN weights of the best validation epoch so far (``train.val_fraction``), else None
         self.val_best: dict | None = dict(resume["val_best"]) if resume and resume.get("val_best") else None
+        #: ``train.exit_relabel``'s rollout frames so far ({"features": [N, F], "labels": [N]}), else None
+        self.exit_frames: dict | None = dict(resume["exit_frames"]) if resume and resume.get("exit_frames") else None
         #: the policy stage's name in checkpoints, histories and summaries: the algorithm's ("mtrnn", "act", ...)
         self.policy_stage = model.policy_name
         full = to_container(cfg)
@@ -191,6 +193,7 @@ class Trainer:
             optim=optim_state, rng=ckpt_io.rng_state(self.gen), normalizer=self.norm.state_dict(),
             config=self.config_json, history=json.dumps(self.history), epochs=json.dumps(self.epochs),
             **({"val_best": self.val_best} if self.val_best is not None else {}),
+            **({"exit_frames": self.exit_frames} if self.exit_frames is not None else {}),
         )
 
     def keep_copy(self, path: Path, name: str) -> Path:
@@ -542,24 +545,31 @@ class Trainer:
         f = torch.cat([feats.get(("observation", "feature", v)).to(torch.float32) for v in self.image_views()], -1)
         return f[use], label[use]
 
+    def exit_relabel_rounds_done(self) -> int:
+        """How many ``train.exit_relabel`` rounds this run has done (its history's entries)."""
+        return len(self.history.get("exit_relabel", {}).get("episodes", []))
+
     def relabel_exit_detector(self) -> dict:
-        """``train.exit_relabel``: the trained policy closed loop on validation seeds (scene measures on); its
-        frames before its flag is set, labelled by the sim's mean doneness >= ``doneness``, join the demos'
-        and the detector is refitted. The rollouts' outcome and the refit go to the history
-        (``exit_relabel``); the checkpoints that follow hold the refitted detector. Runs after the stages,
-        once per run: ``train.resume=<a finished run> train.exit_relabel.trials=N`` applies it to a trained
-        policy without retraining anything."""
+        """``train.exit_relabel``, one round: the trained policy closed loop on validation seeds (scene
+        measures on; round r runs trials ``100 + r * trials ..``); its frames before its flag is set, labelled
+        by the sim's mean doneness >= ``doneness``, join the demos' and the earlier rounds' (kept in the
+        checkpoints as ``exit_frames``: DAgger's aggregation) and the detector is refitted. The rollouts'
+        outcome and the refit are appended to the history (``exit_relabel``, one entry per round); the
+        checkpoints that follow hold the refitted detector. Runs after the stages:
+        ``train.resume=<a finished run> train.exit_relabel.trials=N`` applies it to a trained policy without
+        retraining anything, and a run resumed with more ``rounds`` goes on from its last round."""
         from egg_agent.policy.exit_flag import fit_exit_detector
         from egg_agent.policy.registry import state_sizes_of
         from egg_agent.rollout.episodes import VALIDATION_BASE, make_schedule
         from egg_agent.rollout.evaluate import env_config_for, episode_arrays, run_episodes
 
         r = self.cfg.train.exit_relabel
+        rnd = self.exit_relabel_rounds_done()
         path = self.save("done", 0, {})
         schedule = make_schedule(list(self.cfg.collect.ingredients), [float(h) for h in self.cfg.collect.heats],
                                  int(r.trials), seed=int(self.cfg.seed), base=VALIDATION_BASE, mode="policy",
-                                 first_trial=100)
-        note(f"exit relabel: {len(schedule)} closed-loop episodes on validation seeds "
+                                 first_trial=100 + rnd * int(r.trials))
+        note(f"exit relabel: round {rnd + 1}: {len(schedule)} closed-loop episodes on validation seeds "
              f"({schedule[0].seed}..{schedule[-1].seed}), frames labelled by mean doneness >= {float(r.doneness):g}")
         acc = run_episodes(schedule, env_config_for(self.cfg, self.model_cfg),
                            dict(ckpt_path=str(path), kind="model", threads=1), int(r.workers), 64,
@@ -571,17 +581,27 @@ class Trainer:
             f = np.concatenate([a[f"feature_{v}"] for v in self.image_views()], -1)[before]
             feats.append(torch.as_tensor(f, dtype=torch.float32))
             labels.append(torch.as_tensor(a["doneness"][before, 0] >= float(r.doneness), dtype=torch.float32))
-        demo_f, demo_y = self.demo_exit_frames()
         roll_f, roll_y = torch.cat(feats), torch.cat(labels)
-        fit = fit_exit_detector(self.model.exit_detector, torch.cat([demo_f, roll_f]), torch.cat([demo_y, roll_y]))
+        if self.exit_frames is not None:  # the earlier rounds' frames
+            self.exit_frames = {"features": torch.cat([self.exit_frames["features"], roll_f]),
+                                "labels": torch.cat([self.exit_frames["labels"], roll_y])}
+        else:
+            self.exit_frames = {"features": roll_f, "labels": roll_y}
+        demo_f, demo_y = self.demo_exit_frames()
+        fit = fit_exit_detector(self.model.exit_detector, torch.cat([demo_f, self.exit_frames["features"]]),
+                                torch.cat([demo_y, self.exit_frames["labels"]]))
         outs = [acc.outcome[s.index] for s in schedule]
-        stats = {"episodes": len(schedule), "success_rate": sum(bool(o["success"]) for o in outs) / len(outs),
+        stats = {"round": rnd + 1, "episodes": len(schedule),
+                 "success_rate": sum(bool(o["success"]) for o in outs) / len(outs),
                  "home": sum(o["end"] == "home" for o in outs), "rollout_frames": int(roll_y.numel()),
                  "rollout_positives": int(roll_y.sum()), **{f"refit_{k}": v for k, v in fit.items()}}
-        self.history["exit_relabel"] = {k: [v] for k, v in stats.items()}
-        note(f"exit relabel: the policy succeeded {stats['success_rate']:.0%} before it ({stats['home']} home); "
-             f"{stats['rollout_positives']} of {stats['rollout_frames']} of its frames done; detector refitted on "
-             f"{fit['frames']} frames (training accuracy {fit['train_accuracy']:.3f})")
+        hist = self.history.setdefault("exit_relabel", {})
+        for key, v in stats.items():
+            hist.setdefault(key, []).append(v)
+        self.save("done", 0, {})  # a run stopped after this round resumes at the next
+        note(f"exit relabel: round {rnd + 1}: the policy succeeded {stats['success_rate']:.0%} before it "
+             f"({stats['home']} home); {stats['rollout_positives']} of {stats['rollout_frames']} of its frames "
+             f"done; detector refitted on {fit['frames']} frames (training accuracy {fit['train_accuracy']:.3f})")
         return stats
 
     def fit_exit_detector(self) -> dict:
@@ -980,9 +1000,12 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
             continue
         torch.set_num_threads(int(t.threads) if stage in ("mtrnn", "dagger") else int(t.cae_threads) or default_threads)
         getattr(trainer, f"stage_{stage}")()
-    if (model_cfg.exit_flag and int(t.exit_relabel.trials) > 0 and "exit_relabel" not in trainer.history
-            and trainer.policy_stage in trainer.done):  # also on a finished run resumed with it (train.resume)
-        trainer.relabel_exit_detector()
+    if model_cfg.exit_flag and int(t.exit_relabel.trials) > 0 and trainer.policy_stage in trainer.done:
+        if 0 < trainer.exit_relabel_rounds_done() < int(t.exit_relabel.rounds) and trainer.exit_frames is None:
+            raise ConfigError(f"train.exit_relabel.rounds: {t.resume} holds no rollout frames of its earlier "
+                              "round(s) (relabelled before rounds existed): start the rounds from the run before it")
+        while trainer.exit_relabel_rounds_done() < int(t.exit_relabel.rounds):  # also on a finished run resumed with it
+            trainer.relabel_exit_detector()
     final = trainer.save("done", 0, {}, final=True)
     trainer.save("done", 0, {})
 
@@ -1018,8 +1041,9 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         summary["validation"]["chosen"]["epoch"] = int(summary["validation"]["chosen"]["epoch"])
     if "exit_detector" in trainer.history:  # model.exit_flag: the detector's fit on the demos
         summary["exit_detector"] = {k: v[-1] for k, v in trainer.history["exit_detector"].items()}
-    if "exit_relabel" in trainer.history:  # train.exit_relabel: the policy's rollouts and the refit
-        summary["exit_relabel"] = {k: v[-1] for k, v in trainer.history["exit_relabel"].items()}
+    if "exit_relabel" in trainer.history:  # train.exit_relabel: the last round's rollouts and refit, and by round
+        xr = trainer.history["exit_relabel"]
+        summary["exit_relabel"] = {**{k: v[-1] for k, v in xr.items()}, "by_round": xr}
     if "dagger_rounds" in trainer.history:  # per round: its beta and how the mixed policy did in its rollouts
         summary["dagger"] = trainer.history["dagger_rounds"]
     next_step = {}
