@@ -588,7 +588,6 @@ def validate(cfg: DictConfig) -> None:
     validate_model(cfg.model)
     validate_policy(cfg.policy)
     if cfg.policy.name != "mtrnn":  # options of the MTRNN's training loop that the other policies' loop lacks
-        _check(not cfg.model.exit_flag, "model.exit_flag", f"false with policy={cfg.policy.name} (the MTRNN's input)", True)
         for key, on in (("modality_dropout", bool(t.modality_dropout)), ("input_noise_by_modality", bool(t.input_noise_by_modality)),
                         ("loss_weights", bool(t.loss_weights)), ("phase_weights", bool(t.phase_weights)),
                         ("val_fraction", t.val_fraction > 0),

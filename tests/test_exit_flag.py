@@ -137,11 +137,7 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     flag, p = arr["input"][:, -1], arr["exit_prob"][:, 0]
     assert set(np.unique(flag)) <= {0.0, 1.0} and np.all(np.diff(flag) >= 0)  # set once, then latched
     # the gate's rule on the recorded probabilities: set after 3 consecutive frames above 0.5
-    run, want = 0, []
-    for v in p:
-        run = run if run >= 3 else (run + 1 if v > 0.5 else 0)
-        want.append(float(run >= 3))
-    assert flag.tolist() == want and flag[-1] == 1.0  # the egg cooks within the episode: the flag is set
+    assert flag.tolist() == gate_rule(p) and flag[-1] == 1.0  # the egg cooks within the episode: the flag is set
 
     # the privileged diagnostic: the gate reads the sim's mean doneness (scene measures turned on) in place of p
     orc = cli("evaluate", f"eval.checkpoint={r.run_dir}", *env, "eval.ingredients=[plain]", "eval.heats=[190]",
@@ -182,10 +178,42 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     assert all(torch.equal(v, new_model[k]) for k, v in old_mtrnn.items())  # the MTRNN as it was
     assert "exit_relabel.trials" in cli("train", "train.exit_relabel.trials=1").stderr.strip().splitlines()[-1]
 
-    bad = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "policy=act")
+    bad = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "train.stages=[cae,features,mtrnn,dagger]")
     assert bad.returncode == 2 and "model.exit_flag" in bad.stderr.strip().splitlines()[-1]
     real = cli("train", "+experiment=smoke", "model.exit_flag=true")
     assert real.returncode != 0 and "Traceback" not in real.stderr and "expert_phase" in real.stderr.strip().splitlines()[-1]
+
+
+def gate_rule(p, threshold=0.5, confirm=3):
+    """The flag the gate sets on recorded probabilities: after ``confirm`` consecutive frames above ``threshold``."""
+    run, want = 0, []
+    for v in p:
+        run = run if run >= confirm else (run + 1 if v > threshold else 0)
+        want.append(float(run >= confirm))
+    return want
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy,extra", [
+    ("act", ["policy.act.epochs=2", "policy.act.hidden_dim=16", "policy.act.dim_feedforward=32", "policy.act.nheads=2"]),
+    ("bc_rnn", ["policy.bc_rnn.epochs=2", "policy.bc_rnn.hidden_size=16"]),
+])
+def test_the_other_policies_read_the_exit_flag(cli, home_demos, policy, extra):
+    """ACT and BC-RNN read T[t] too: with model.exit_flag their input gains the flag, the detector is fitted
+    before their stage, and at deployment the gate sets it (issue 19: the remedies applied alike)."""
+    r = cli("train", f"data.paths=[{home_demos}]", *SIZES, f"policy={policy}", *extra, "model.exit_flag=true",
+            "train.exit_lead_steps=5")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.summary["io_dim"] == 69 and r.summary["policy"] == policy and r.summary["exit_detector"]["demos"] > 0
+    ck = torch.load(r.run_dir / "checkpoints" / "final.pt", weights_only=True)
+    assert ck["model"]["exit_detector.linear.weight"].abs().sum() > 0 and any(k.startswith(f"{policy}.") for k in ck["model"])
+    env = [f"env.{k}={v}" for k, v in HOME_ENV.items() if k != "time_limit_steps"] + ["env.time_limit_steps=60"]
+    ev = cli("evaluate", f"eval.checkpoint={r.run_dir}", *env, "eval.ingredients=[plain]", "eval.heats=[190]",
+             "eval.trials=1", "eval.progress=false", "eval.arrays_per_condition=1", "eval.figures=false")
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    rec = json.loads((ev.run_dir / "episodes.jsonl").read_text().splitlines()[0])
+    arr = np.load(ev.run_dir / rec["arrays"])
+    assert arr["input"].shape[1] == 69 and arr["input"][:, -1].tolist() == gate_rule(arr["exit_prob"][:, 0]), (arr["input"][:, -1].tolist(), arr["exit_prob"][:, 0].round(3).tolist())
 
 
 def test_exit_overrides_need_a_model_with_the_flag(cli, tmp_path):

@@ -128,3 +128,15 @@ def test_bad_command_noise_is_a_config_error(override, needle):
 def test_bad_select_stages_are_config_errors(overrides):
     with pytest.raises(ConfigError, match=r"train\.select\.stages"):
         validate(compose_train(*overrides))
+
+
+def test_bc_rnn_exit_differs_from_exit_relabel_only_in_the_policy():
+    """Issue 19: BC-RNN with the MTRNN's closed-loop remedies (clip, exit flag, relabelled detector)."""
+    from omegaconf import OmegaConf
+
+    a = OmegaConf.to_container(compose_train("+experiment=exit_relabel_cpu"))
+    b = OmegaConf.to_container(compose_train("+experiment=bc_rnn_exit_cpu"))
+    assert (a["policy"].pop("name"), b["policy"].pop("name")) == ("mtrnn", "bc_rnn")
+    assert b["model"]["exit_flag"] is True and b["train"]["exit_relabel"]["trials"] == 2
+    assert (a.pop("name"), b.pop("name")) == ("exit_relabel_cpu", "bc_rnn_exit_cpu")
+    assert a == b

@@ -22,7 +22,6 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequ
 from torch import nn
 
 from egg_agent.data.normalize import SENSOR_KEYS, Normalizer
-from egg_agent.errors import ConfigError
 from egg_agent.policy.cae import CAE, DeployedEncoders, make_encoder_module
 from egg_agent.policy.config import (
     IMAGE_VIEWS,
@@ -58,8 +57,6 @@ class EggModel(nn.Module):
         if getattr(cfg, "exit_flag", False):  # model.exit_flag: the exit detector (egg_agent/policy/exit_flag.py)
             from egg_agent.policy.exit_flag import ExitDetector
 
-            if self.policy_name != "mtrnn":
-                raise ConfigError(f"model.exit_flag: the MTRNN's (policy=mtrnn), not {self.policy_name}'s")
             self.exit_detector = ExitDetector(sum(b - a for m, a, b in self.layout if m in IMAGE_VIEWS))
         if self.policy_name == "mtrnn":
             self.mtrnn = MTRNN(MTRNNCell.from_config(self.layout, cfg))

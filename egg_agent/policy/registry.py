@@ -48,10 +48,11 @@ def state_sizes_of(model) -> dict:
     if model.policy_name == "mtrnn":
         cell = model.mtrnn.cell
         sizes = {"u_cf": cell.cf_size, "u_cs": cell.cs_size, "y_io": cell.io_dim}
-        if getattr(model.cfg, "exit_flag", False):  # the exit gate's latch (egg_agent/policy/exit_flag.py)
-            sizes["exit_count"] = 1
-        return sizes
-    return model.net.state_sizes()
+    else:
+        sizes = dict(model.net.state_sizes())
+    if getattr(model.cfg, "exit_flag", False):  # the exit gate's latch (egg_agent/policy/exit_flag.py)
+        sizes["exit_count"] = 1 if model.policy_name == "mtrnn" else [1]
+    return sizes
 
 
 def policy_label(name: str, policy: str, attention_kind: str | None = None) -> str:

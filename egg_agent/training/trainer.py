@@ -441,6 +441,8 @@ class Trainer:
         checkpoints, logging and ``train.select`` as for the MTRNN."""
         name = self.policy_stage
         pc = self.cfg.policy[name]
+        if self.model_cfg.exit_flag and "exit_relabel" not in self.history:  # the flag is in T[t] for any policy
+            self.fit_exit_detector()
         T, target, mask = self.demo_sequences()
         net = self.model.net
         data = net.training_data(T, target, mask)
