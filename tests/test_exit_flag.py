@@ -110,6 +110,15 @@ SIZES = ["model.cae.image_size=32", "data.image_size=32", "model.cae.fc_hidden=1
          "model.mtrnn.cs_size=3", "train.cae_epochs=1", "train.mtrnn_epochs=3", "train.progress=false"]
 
 
+def evaluate_one_episode(cli, run_dir, env) -> dict:
+    """``evaluate`` of one plain 190-degree episode of the run, its arrays (``input``, ``exit_prob``, ...)."""
+    ev = cli("evaluate", f"eval.checkpoint={run_dir}", *env, "eval.ingredients=[plain]", "eval.heats=[190]",
+             "eval.trials=1", "eval.progress=false", "eval.arrays_per_condition=1", "eval.figures=false")
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    rec = json.loads((ev.run_dir / "episodes.jsonl").read_text().splitlines()[0])
+    return dict(np.load(ev.run_dir / rec["arrays"]))
+
+
 @pytest.mark.slow
 def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     from egg_agent.data import EggDataset
@@ -129,11 +138,7 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     assert ck["model"]["exit_detector.linear.weight"].abs().sum() > 0  # fitted, not the zero init
 
     env = [f"env.{k}={v}" for k, v in HOME_ENV.items() if k != "time_limit_steps"] + ["env.time_limit_steps=60"]
-    ev = cli("evaluate", f"eval.checkpoint={r.run_dir}", *env, "eval.ingredients=[plain]", "eval.heats=[190]",
-             "eval.trials=1", "eval.progress=false", "eval.arrays_per_condition=1", "eval.figures=false")
-    assert ev.returncode == 0, ev.stderr[-3000:]
-    rec = json.loads((ev.run_dir / "episodes.jsonl").read_text().splitlines()[0])
-    arr = np.load(ev.run_dir / rec["arrays"])
+    arr = evaluate_one_episode(cli, r.run_dir, env)
     flag, p = arr["input"][:, -1], arr["exit_prob"][:, 0]
     assert set(np.unique(flag)) <= {0.0, 1.0} and np.all(np.diff(flag) >= 0)  # set once, then latched
     # the gate's rule on the recorded probabilities: set after 3 consecutive frames above 0.5
@@ -208,12 +213,8 @@ def test_the_other_policies_read_the_exit_flag(cli, home_demos, policy, extra):
     ck = torch.load(r.run_dir / "checkpoints" / "final.pt", weights_only=True)
     assert ck["model"]["exit_detector.linear.weight"].abs().sum() > 0 and any(k.startswith(f"{policy}.") for k in ck["model"])
     env = [f"env.{k}={v}" for k, v in HOME_ENV.items() if k != "time_limit_steps"] + ["env.time_limit_steps=60"]
-    ev = cli("evaluate", f"eval.checkpoint={r.run_dir}", *env, "eval.ingredients=[plain]", "eval.heats=[190]",
-             "eval.trials=1", "eval.progress=false", "eval.arrays_per_condition=1", "eval.figures=false")
-    assert ev.returncode == 0, ev.stderr[-3000:]
-    rec = json.loads((ev.run_dir / "episodes.jsonl").read_text().splitlines()[0])
-    arr = np.load(ev.run_dir / rec["arrays"])
-    assert arr["input"].shape[1] == 69 and arr["input"][:, -1].tolist() == gate_rule(arr["exit_prob"][:, 0]), (arr["input"][:, -1].tolist(), arr["exit_prob"][:, 0].round(3).tolist())
+    arr = evaluate_one_episode(cli, r.run_dir, env)
+    assert arr["input"].shape[1] == 69 and arr["input"][:, -1].tolist() == gate_rule(arr["exit_prob"][:, 0])
 
 
 def test_exit_overrides_need_a_model_with_the_flag(cli, tmp_path):
