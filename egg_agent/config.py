@@ -50,6 +50,9 @@ class ExitRelabelConfig:
     doneness: float = 0.99
     #: relabelling rounds (each refit on the demos' frames and all rounds' rollout frames so far)
     rounds: int = 1
+    #: what labels a frame done: "doneness" (the egg's mean doneness >= ``doneness``) or "no_raw" (no raw
+    #: particle left in the pan: the outcome's own raw test, which the expert waits for before going home)
+    rule: str = "doneness"
 
 
 @dataclass
@@ -526,6 +529,7 @@ def validate(cfg: DictConfig) -> None:
     _check(xr.rounds >= 1 and 100 + xr.rounds * xr.trials <= 1000, "train.exit_relabel.rounds",
            "a positive integer with 100 + rounds * trials <= 1000 (the validation seeds of one training seed)",
            xr.rounds)
+    _check(xr.rule in ("doneness", "no_raw"), "train.exit_relabel.rule", "'doneness' or 'no_raw'", xr.rule)
     _check(not (xr.trials and not cfg.model.exit_flag), "train.exit_relabel.trials",
            "0 without model.exit_flag (it refits the exit detector)", xr.trials)
     _check(not (cfg.model.exit_flag and "dagger" in t.stages and t.dagger.rounds > 0), "model.exit_flag",

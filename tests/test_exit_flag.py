@@ -18,6 +18,7 @@ from egg_agent.policy.exit_flag import (
     detector_labels,
     fit_exit_detector,
     phase_flag,
+    rollout_exit_frames,
 )
 from egg_agent.policy.io import feedback_vector, io_layout
 from egg_agent.rollout.collect import collect_plan
@@ -40,6 +41,19 @@ def test_flag_from_phases_and_the_detectors_frames():
     # the way home is left out; its last 2 frames before it are positive; a demo that never goes home is negative
     assert use.tolist() == [[True] * 5 + [False] * 3, [True] * 6 + [False] * 2]
     assert label.tolist() == [[0, 0, 0, 1, 1, 0, 0, 0], [0] * 8]
+
+
+def test_the_relabelled_frames_and_their_rules():
+    """train.exit_relabel's frames of one rollout: those before the flag, labelled by the mean doneness or by
+    "no raw particle in the pan" (the outcome's raw test: a mean of 0.99 can leave a particle raw)."""
+    a = {"input": np.array([[0.0], [0.0], [0.0], [0.0], [1.0]]), "feature_whole": np.arange(5.0)[:, None],
+         "feature_trimmed": -np.arange(5.0)[:, None], "doneness": np.array([[0.5], [0.98], [0.991], [0.999], [1.0]]),
+         "raw": np.array([[40.0], [3.0], [1.0], [0.0], [0.0]])}
+    f, y = rollout_exit_frames(a, ["whole", "trimmed"])
+    assert f.tolist() == [[0, 0], [1, -1], [2, -2], [3, -3]] and y.tolist() == [0, 0, 1, 1]
+    assert rollout_exit_frames(a, ["whole", "trimmed"], "no_raw")[1].tolist() == [0, 0, 0, 1]
+    with pytest.raises(ValueError, match="rule"):
+        rollout_exit_frames(a, ["whole"], "mean")
 
 
 def test_detector_fit_and_the_gates_confirmation_and_latch():

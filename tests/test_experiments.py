@@ -77,8 +77,12 @@ def test_constant_gate_ablation_differs_only_in_the_constant():
     ("dagger_cpu", "exit_flag_cpu", ("model", "exit_flag"), True),
     ("dart_cpu", "dart_hold_cpu", ("train", "end_hold_steps"), 20),
     ("dagger_cpu", "select_cpu", ("train", "select"), {"every": 2500, "trials": 2, "workers": 2, "stages": ["policy"]}),
-    ("exit_flag_cpu", "exit_relabel_cpu", ("train", "exit_relabel"), {"trials": 2, "workers": 2, "doneness": 0.99, "rounds": 1}),
-    ("exit_relabel_cpu", "exit_relabel2_cpu", ("train", "exit_relabel"), {"trials": 2, "workers": 2, "doneness": 0.99, "rounds": 2}),
+    ("exit_flag_cpu", "exit_relabel_cpu", ("train", "exit_relabel"),
+     {"trials": 2, "workers": 2, "doneness": 0.99, "rounds": 1, "rule": "doneness"}),
+    ("exit_relabel_cpu", "exit_relabel2_cpu", ("train", "exit_relabel"),
+     {"trials": 2, "workers": 2, "doneness": 0.99, "rounds": 2, "rule": "doneness"}),
+    ("exit_relabel_cpu", "exit_relabel_noraw_cpu", ("train", "exit_relabel"),
+     {"trials": 2, "workers": 2, "doneness": 0.99, "rounds": 1, "rule": "no_raw"}),
 ])
 def test_ladder_rungs_differ_from_the_rung_below_in_one_key(base, rung, path, value):
     """Issue 18's rungs: dagger_cpu's MTRNN stage (no DAgger rounds, sensors clipped) plus one change each."""

@@ -198,7 +198,9 @@ def test_closed_loop_faults_through_the_cli(cli, real_logs, tmp_path):
     base = "smoke@attention(modality)"  # a gate variant's runs are a row of their own
     assert ev.summary["faults"] == [] and ev.summary["experiment"] == base
     arr = np.load(ev.run_dir / _records(ev.run_dir)[0]["arrays"])
-    assert arr["pan_occlusion"].shape == arr["doneness"].shape == (_records(ev.run_dir)[0]["steps"], 1)
+    rec = _records(ev.run_dir)[0]
+    assert arr["pan_occlusion"].shape == arr["doneness"].shape == arr["raw"].shape == (rec["steps"], 1)
+    assert arr["raw"][-1, 0] == rec["raw"]  # the outcome's raw count, per step
     assert (ev.run_dir / "attention_scene.json").is_file() is False  # figures off: no figure inputs written
     faults = ("eval.faults=[{modality:motor,kind:noise,std:inf,start:3},{modality:tactile,kind:noise,std:1e6},"
               "{modality:image_trimmed,kind:occlude,start:1,duration:2},{modality:torque,kind:zero,start:0}]")
@@ -246,13 +248,16 @@ def test_scene_measures_pan_occlusion_and_doneness():
     plain.close()
     env = make_rollout_env(spec, tiny, scene_measures=True)
     td = env.reset()
-    occ, done = [float(td.get(("info", "pan_occlusion")))], []
+    occ, done, raw = [float(td.get(("info", "pan_occlusion")))], [], []
     for _ in range(30):  # the expert reaches the pan after ~23 steps
         td = env.step(td.set("action", td.get(("actor", "action"))))["next"]
         occ.append(float(td.get(("info", "pan_occlusion"))))
         done.append(float(td.get(("info", "doneness"))))
         assert done[-1] == pytest.approx(env.base_env.inner.physics.mean_doneness(), abs=1e-6)
+        raw.append(float(td.get(("info", "raw"))))
+        assert raw[-1] == env.base_env.inner.physics.raw_mask().sum()
     env.close()
+    assert raw[0] == 12 and raw[-1] <= raw[0]  # every particle raw at the start, in the pan
     assert occ[0] == 0.0 and 0.02 < max(occ) < 1.0 and all(0.0 <= o <= 1.0 for o in occ)
     assert done[-1] >= done[0] >= 0.0
 

@@ -17,7 +17,7 @@ Keys of an episode TensorDict (batch size [T]); optional ones may be absent::
     "action"                                       float32 [T, 7]
     "episode"                                      int64   [T]
     ("next", "done"|"terminated"|"truncated")      bool    [T, 1]
-    ("scene", "doneness"|"pan_occlusion"|"turner_tip") float32 [T, 1|1|3]  optional (collect.scene_measures)
+    ("scene", "doneness"|"pan_occlusion"|"raw"|"turner_tip") float32 [T, 1|1|1|3]  optional (collect.scene_measures)
     any extra tensor key (e.g. "expert_phase" int64 [T])
 """
 

@@ -127,6 +127,24 @@ def detector_labels(phases: torch.Tensor, mask: torch.Tensor, lead: int) -> tupl
     return label, use
 
 
+def rollout_exit_frames(arrays: dict, views, rule: str = "doneness", doneness: float = 0.99):
+    """``train.exit_relabel``'s frames of one closed-loop episode (``evaluate``'s arrays with the scene
+    measures): the CAE features [n, F] (the ``views`` concatenated) of the frames before the flag is set
+    (``input[:, -1]``; after it, the way home) and their labels [n]: done where the egg's mean doneness >=
+    ``doneness`` (``rule="doneness"``) or where no raw particle is left in the pan (``rule="no_raw"``)."""
+    import numpy as np
+
+    before = arrays["input"][:, -1] == 0.0
+    feats = np.concatenate([arrays[f"feature_{v}"] for v in views], -1)[before]
+    if rule == "doneness":
+        done = arrays["doneness"][before, 0] >= float(doneness)
+    elif rule == "no_raw":
+        done = arrays["raw"][before, 0] == 0
+    else:
+        raise ValueError(f"rule: expected 'doneness' or 'no_raw', got {rule!r}")
+    return torch.as_tensor(feats, dtype=torch.float32), torch.as_tensor(done, dtype=torch.float32)
+
+
 def fit_exit_detector(detector: ExitDetector, features: torch.Tensor, labels: torch.Tensor, l2: float = 1e-3,
                       iters: int = 200) -> dict:
     """Fit ``detector`` (in place) by L2-regularised logistic regression on ``features`` [N, F] / ``labels``

@@ -52,6 +52,7 @@ STEP_KEYS = ("observation", ("next", "done"), ("next", "terminated"), ("next", "
 #: ``collect.scene_measures``: the env's per-step scene entries (docs/sim.md, "Scene measures") and where an
 #: episode stores them: the state of the scene the step's observation shows
 SCENE_KEYS = {("info", "doneness"): ("scene", "doneness"), ("info", "pan_occlusion"): ("scene", "pan_occlusion"),
+              ("info", "raw"): ("scene", "raw"),
               ("info", "turner_tip"): ("scene", "turner_tip")}
 
 

@@ -104,7 +104,8 @@ class ScheduledEggEnv(EnvBase):
         info = dict(turner_tip=Unbounded(shape=(3,), dtype=torch.float32))
         if self.scene_measures:
             info.update(pan_occlusion=Unbounded(shape=(1,), dtype=torch.float32),
-                        doneness=Unbounded(shape=(1,), dtype=torch.float32))
+                        doneness=Unbounded(shape=(1,), dtype=torch.float32),
+                        raw=Unbounded(shape=(1,), dtype=torch.float32))
         obs["info"] = Composite(**info, shape=())
         obs["actor"] = Composite(action=Bounded(rng[:, 0], rng[:, 1], shape=(7,), dtype=torch.float32),
                                  phase=Unbounded(shape=(), dtype=torch.int64), shape=())
@@ -143,9 +144,11 @@ class ScheduledEggEnv(EnvBase):
         tip = np.zeros(3) if pad else self.inner.physics.turner_tip_pos()
         td.set(("info", "turner_tip"), torch.as_tensor(np.asarray(tip, np.float32)))
         if self.scene_measures:  # Fig. 9's measures (docs/sim.md, "Scene measures")
-            occ, done = (0.0, 0.0) if pad else (self.inner.physics.pan_occlusion(), self.inner.physics.mean_doneness())
+            ph = self.inner.physics
+            occ, done, raw = (0.0, 0.0, 0.0) if pad else (ph.pan_occlusion(), ph.mean_doneness(), float(ph.raw_mask().sum()))
             td.set(("info", "pan_occlusion"), torch.tensor([occ], dtype=torch.float32))
             td.set(("info", "doneness"), torch.tensor([done], dtype=torch.float32))
+            td.set(("info", "raw"), torch.tensor([raw], dtype=torch.float32))
         td.set(("actor", "action"), torch.as_tensor(np.asarray(q), dtype=torch.float32))
         td.set(("actor", "phase"), torch.tensor(int(phase), dtype=torch.int64))
         for k, v in encode_outcome(outcome).items():

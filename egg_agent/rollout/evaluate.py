@@ -121,6 +121,7 @@ STEP_KEYS = {
     "turner_tip": ("info", "turner_tip"),
     "pan_occlusion": ("info", "pan_occlusion"),  # eval.scene_measures only
     "doneness": ("info", "doneness"),  # eval.scene_measures only
+    "raw": ("info", "raw"),  # eval.scene_measures only: raw particles in the pan (the outcome's raw, every step)
     "attention": ("mtrnn", "attention"),
     "cs": ("mtrnn", "cs"),
     "u_cs": ("mtrnn", "u_cs"),

@@ -554,13 +554,13 @@ class Trainer:
     def relabel_exit_detector(self) -> dict:
         """``train.exit_relabel``, one round: the trained policy closed loop on validation seeds (scene
         measures on; round r runs trials ``100 + r * trials ..``); its frames before its flag is set, labelled
-        by the sim's mean doneness >= ``doneness``, join the demos' and the earlier rounds' (kept in the
-        checkpoints as ``exit_frames``: DAgger's aggregation) and the detector is refitted. The rollouts'
+        done by the sim (``rule``: mean doneness >= ``doneness``, or no raw particle in the pan), join the
+        demos' and the earlier rounds' (kept in the checkpoints as ``exit_frames``: DAgger's aggregation) and the detector is refitted. The rollouts'
         outcome and the refit are appended to the history (``exit_relabel``, one entry per round); the
         checkpoints that follow hold the refitted detector. Runs after the stages:
         ``train.resume=<a finished run> train.exit_relabel.trials=N`` applies it to a trained policy without
         retraining anything, and a run resumed with more ``rounds`` goes on from its last round."""
-        from egg_agent.policy.exit_flag import fit_exit_detector
+        from egg_agent.policy.exit_flag import fit_exit_detector, rollout_exit_frames
         from egg_agent.policy.registry import state_sizes_of
         from egg_agent.rollout.episodes import VALIDATION_BASE, make_schedule
         from egg_agent.rollout.evaluate import env_config_for, episode_arrays, run_episodes
@@ -571,19 +571,15 @@ class Trainer:
         schedule = make_schedule(list(self.cfg.collect.ingredients), [float(h) for h in self.cfg.collect.heats],
                                  int(r.trials), seed=int(self.cfg.seed), base=VALIDATION_BASE, mode="policy",
                                  first_trial=100 + rnd * int(r.trials))
+        rule = f"mean doneness >= {float(r.doneness):g}" if r.rule == "doneness" else "no raw particle in the pan"
         note(f"exit relabel: round {rnd + 1}: {len(schedule)} closed-loop episodes on validation seeds "
-             f"({schedule[0].seed}..{schedule[-1].seed}), frames labelled by mean doneness >= {float(r.doneness):g}")
+             f"({schedule[0].seed}..{schedule[-1].seed}), frames labelled by {rule}")
         acc = run_episodes(schedule, env_config_for(self.cfg, self.model_cfg),
                            dict(ckpt_path=str(path), kind="model", threads=1), int(r.workers), 64,
                            state_sizes_of(self.model), to_container(self.cfg.eval.safety), scene_measures=True)
-        feats, labels = [], []
-        for spec in schedule:
-            a = episode_arrays(acc, spec.index)
-            before = a["input"][:, -1] == 0.0  # the frames before the flag is set (after it: the way home)
-            f = np.concatenate([a[f"feature_{v}"] for v in self.image_views()], -1)[before]
-            feats.append(torch.as_tensor(f, dtype=torch.float32))
-            labels.append(torch.as_tensor(a["doneness"][before, 0] >= float(r.doneness), dtype=torch.float32))
-        roll_f, roll_y = torch.cat(feats), torch.cat(labels)
+        frames = [rollout_exit_frames(episode_arrays(acc, s.index), self.image_views(), str(r.rule), float(r.doneness))
+                  for s in schedule]
+        roll_f, roll_y = torch.cat([f for f, _ in frames]), torch.cat([y for _, y in frames])
         if self.exit_frames is not None:  # the earlier rounds' frames
             self.exit_frames = {"features": torch.cat([self.exit_frames["features"], roll_f]),
                                 "labels": torch.cat([self.exit_frames["labels"], roll_y])}
