@@ -532,8 +532,6 @@ def validate(cfg: DictConfig) -> None:
     _check(xr.rule in ("doneness", "no_raw"), "train.exit_relabel.rule", "'doneness' or 'no_raw'", xr.rule)
     _check(not (xr.trials and not cfg.model.exit_flag), "train.exit_relabel.trials",
            "0 without model.exit_flag (it refits the exit detector)", xr.trials)
-    _check(not (cfg.model.exit_flag and "dagger" in t.stages and t.dagger.rounds > 0), "model.exit_flag",
-           "false with train.dagger (the demos' phases set the flag; DAgger's rollouts have none, for now)", True)
     for k, v in (t.loss_weights or {}).items():
         _check(k in LOSS_WEIGHT_KEYS, "train.loss_weights", f"keys from {list(LOSS_WEIGHT_KEYS)}", k)
         _check(v >= 0, f"train.loss_weights.{k}", "a number >= 0", v)

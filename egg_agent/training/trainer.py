@@ -731,6 +731,8 @@ class Trainer:
                 # the CAEs learn the frames of the states the policy reaches, then every feature is re-encoded
                 self.refresh_caes([self.ds, *round_sets], int(dg.cae_epochs), k)
                 self.encode_features(self.ds)
+                if self.model_cfg.exit_flag:  # the detector reads the features: refit it on the new ones
+                    self.fit_exit_detector()
                 demos = self.demo_sequences()
                 for d_ in round_sets[:-1]:
                     self.encode_features(d_)
