@@ -555,9 +555,9 @@ class Trainer:
         """``train.exit_relabel``, one round: the trained policy closed loop on validation seeds (scene
         measures on; round r runs trials ``100 + r * trials ..``); its frames before its flag is set, labelled
         done by the sim (``rule``: mean doneness >= ``doneness``, or no raw particle in the pan), join the
-        demos' and the earlier rounds' (kept in the checkpoints as ``exit_frames``: DAgger's aggregation) and the detector is refitted. The rollouts'
-        outcome and the refit are appended to the history (``exit_relabel``, one entry per round); the
-        checkpoints that follow hold the refitted detector. Runs after the stages:
+        demos' and the earlier rounds' (kept in the checkpoints as ``exit_frames``: DAgger's aggregation) and
+        the detector is refitted. The rollouts' outcome and the refit are appended to the history
+        (``exit_relabel``, one entry per round); the checkpoints that follow hold the refitted detector. Runs after the stages:
         ``train.resume=<a finished run> train.exit_relabel.trials=N`` applies it to a trained policy without
         retraining anything, and a run resumed with more ``rounds`` goes on from its last round."""
         from egg_agent.policy.exit_flag import fit_exit_detector, rollout_exit_frames
