@@ -197,29 +197,22 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     assert all(torch.equal(v, new_model[k]) for k, v in old_mtrnn.items())  # the MTRNN as it was
     assert "exit_relabel.trials" in cli("train", "train.exit_relabel.trials=1").stderr.strip().splitlines()[-1]
 
+    # DAgger on the trained run (resumed): its rollouts carry the relabelling expert's phase, so the flag of
+    # their steps comes from its decision to go home, as the demos' from theirs; CAEs trained again refit the detector
+    dg = cli("train", f"data.paths=[{home_demos}]", *SIZES, *env, "model.exit_flag=true", "train.exit_lead_steps=5",
+             f"train.resume={r.run_dir}", "collect.ingredients=[plain]", "collect.heats=[190]",
+             "train.stages=[cae,features,mtrnn,dagger]", "train.dagger.rounds=1", "train.dagger.trials=1",
+             "train.dagger.epochs=2", "train.dagger.workers=1", "train.dagger.cae_epochs=1")
+    assert dg.returncode == 0, dg.stderr[-3000:]
+    assert dg.summary["epochs"]["dagger"] == 2 and dg.stderr.count("exit detector:") == 1  # refit after the CAEs'
+    rollout = EggDataset(dg.run_dir / "dagger" / "round_0")
+    phase = rollout.load_episode(0, with_features=False).get("expert_phase")
+    assert len(rollout) == 1 and phase.numel() == rollout.episodes[0]["length"] and (phase != PHASE_ID["hold"]).any()
+
     bad = cli("train", "train.exit_relabel.rule=mean")
     assert bad.returncode == 2 and "train.exit_relabel.rule" in bad.stderr.strip().splitlines()[-1]
     real = cli("train", "+experiment=smoke", "model.exit_flag=true")
     assert real.returncode != 0 and "Traceback" not in real.stderr and "expert_phase" in real.stderr.strip().splitlines()[-1]
-
-
-@pytest.mark.slow
-def test_dagger_with_the_exit_flag(cli, home_demos):
-    """DAgger's rollouts carry the relabelling expert's phase, so the flag of their steps comes from its
-    decision (go home or not) as the demos' comes from theirs; CAEs trained again re-fit the detector."""
-    from egg_agent.data import EggDataset
-
-    env = [f"env.{k}={v}" for k, v in HOME_ENV.items() if k != "time_limit_steps"] + ["env.time_limit_steps=60"]
-    r = cli("train", f"data.paths=[{home_demos}]", *SIZES, *env, "model.exit_flag=true", "train.exit_lead_steps=5",
-            "collect.ingredients=[plain]", "collect.heats=[190]", "train.stages=[cae,features,mtrnn,dagger]",
-            "train.dagger.rounds=1", "train.dagger.trials=1", "train.dagger.epochs=2", "train.dagger.workers=1",
-            "train.dagger.cae_epochs=1")
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert r.summary["epochs"]["dagger"] == 2 and r.summary["io_dim"] == 69
-    assert r.stderr.count("exit detector:") == 2  # fitted at the mtrnn stage, again on the re-encoded features
-    ds = EggDataset(r.run_dir / "dagger" / "round_0")
-    phase = ds.load_episode(0, with_features=False).get("expert_phase")
-    assert len(ds) == 1 and phase.numel() == ds.episodes[0]["length"] and (phase != PHASE_ID["hold"]).any()
 
 
 def gate_rule(p, threshold=0.5, confirm=3):
