@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from tests.conftest import run_cli
@@ -28,19 +29,31 @@ def _one_line_error(r, *needles):
     assert "Traceback" not in r.stderr
 
 
-def test_config_errors_are_one_line(tmp_path):
+def test_config_errors_are_one_line(tmp_path, monkeypatch, capsys):
+    # the process's contract once (exit status 2, one line on stderr) ...
     _one_line_error(run_cli("train", "+experiment=smoke", "model.feedback.motor=1.5", cwd=tmp_path),
                     "model.feedback.motor", "[0, 1]", "1.5")
-    _one_line_error(run_cli("train", "train.mtrnn_epochs=many", cwd=tmp_path), "train.mtrnn_epochs")
-    _one_line_error(run_cli("train", "model.nonsense=3", cwd=tmp_path), "nonsense")
-    _one_line_error(run_cli("train", "-m", "seed=0,1", "model.feedback.image=-0.1", cwd=tmp_path),
-                    "model.feedback.image")
-    _one_line_error(run_cli("train", "+experiment=does_not_exist", cwd=tmp_path), "does_not_exist")
-    _one_line_error(run_cli("collect", "collect.mode=teleop", cwd=tmp_path), "collect.mode", "teleop")
-    _one_line_error(run_cli("train", "train.cae_frame_stride=0", cwd=tmp_path), "train.cae_frame_stride")
-    _one_line_error(run_cli("train", "train.input_noise=-1", cwd=tmp_path), "train.input_noise")
-    _one_line_error(run_cli("train", "train.motor_target=velocity", cwd=tmp_path), "train.motor_target", "velocity")
-    _one_line_error(run_cli("evaluate", "eval.safety.max_step_rad=-0.1", cwd=tmp_path), "eval.safety.max_step_rad")
+    # ... and the same entry point in process for the rest (the checks run before any work: no process needed)
+    from types import SimpleNamespace
+
+    from egg_agent.cli import main
+
+    monkeypatch.chdir(tmp_path)
+
+    def in_process(*argv):
+        with pytest.raises(SystemExit) as exit_:
+            main(list(argv))
+        return SimpleNamespace(returncode=exit_.value.code, stderr=capsys.readouterr().err)
+
+    _one_line_error(in_process("train", "train.mtrnn_epochs=many"), "train.mtrnn_epochs")
+    _one_line_error(in_process("train", "model.nonsense=3"), "nonsense")
+    _one_line_error(in_process("train", "-m", "seed=0,1", "model.feedback.image=-0.1"), "model.feedback.image")
+    _one_line_error(in_process("train", "+experiment=does_not_exist"), "does_not_exist")
+    _one_line_error(in_process("collect", "collect.mode=teleop"), "collect.mode", "teleop")
+    _one_line_error(in_process("train", "train.cae_frame_stride=0"), "train.cae_frame_stride")
+    _one_line_error(in_process("train", "train.input_noise=-1"), "train.input_noise")
+    _one_line_error(in_process("train", "train.motor_target=velocity"), "train.motor_target", "velocity")
+    _one_line_error(in_process("evaluate", "eval.safety.max_step_rad=-0.1"), "eval.safety.max_step_rad")
     assert not (tmp_path / "outputs").exists()  # nothing was started
 
 
