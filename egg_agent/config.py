@@ -30,6 +30,8 @@ LOGGERS = ("csv", "tensorboard")
 LOSS_WEIGHT_KEYS = ("motor", "torque", "tactile", "image", "image_whole", "image_trimmed")
 #: scene measures the `probe` command reads (egg_agent/analysis/probes.py: their widths)
 PROBE_TARGETS = ("doneness", "turner_tip")
+#: ``train.exit_relabel.rule``: what labels a rollout frame done (egg_agent/policy/exit_flag.py, rollout_exit_frames)
+EXIT_RELABEL_RULES = ("doneness", "no_raw")
 
 
 @dataclass
@@ -529,7 +531,7 @@ def validate(cfg: DictConfig) -> None:
     _check(xr.rounds >= 1 and 100 + xr.rounds * xr.trials <= 1000, "train.exit_relabel.rounds",
            "a positive integer with 100 + rounds * trials <= 1000 (the validation seeds of one training seed)",
            xr.rounds)
-    _check(xr.rule in ("doneness", "no_raw"), "train.exit_relabel.rule", "'doneness' or 'no_raw'", xr.rule)
+    _check(xr.rule in EXIT_RELABEL_RULES, "train.exit_relabel.rule", f"one of {list(EXIT_RELABEL_RULES)}", xr.rule)
     _check(not (xr.trials and not cfg.model.exit_flag), "train.exit_relabel.trials",
            "0 without model.exit_flag (it refits the exit detector)", xr.trials)
     for k, v in (t.loss_weights or {}).items():

@@ -134,14 +134,16 @@ def rollout_exit_frames(arrays: dict, views, rule: str = "doneness", doneness: f
     ``doneness`` (``rule="doneness"``) or where no raw particle is left in the pan (``rule="no_raw"``)."""
     import numpy as np
 
+    from egg_agent.config import EXIT_RELABEL_RULES
+
+    if rule not in EXIT_RELABEL_RULES:
+        raise ValueError(f"rule: expected one of {list(EXIT_RELABEL_RULES)}, got {rule!r}")
     before = arrays["input"][:, -1] == 0.0
     feats = np.concatenate([arrays[f"feature_{v}"] for v in views], -1)[before]
     if rule == "doneness":
         done = arrays["doneness"][before, 0] >= float(doneness)
-    elif rule == "no_raw":
+    else:  # "no_raw"
         done = arrays["raw"][before, 0] == 0
-    else:
-        raise ValueError(f"rule: expected 'doneness' or 'no_raw', got {rule!r}")
     return torch.as_tensor(feats, dtype=torch.float32), torch.as_tensor(done, dtype=torch.float32)
 
 
