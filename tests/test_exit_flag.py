@@ -15,6 +15,7 @@ from egg_agent.policy.config import validate
 from egg_agent.policy.exit_flag import (
     ExitDetector,
     ExitGate,
+    detector_inputs,
     detector_labels,
     fit_exit_detector,
     phase_flag,
@@ -54,6 +55,9 @@ def test_the_relabelled_frames_and_their_rules():
     assert rollout_exit_frames(a, ["whole", "trimmed"], "no_raw")[1].tolist() == [0, 0, 0, 1]
     with pytest.raises(ValueError, match="rule"):
         rollout_exit_frames(a, ["whole"], "mean")
+    # model.exit_detector_time: each frame's step t (its row in the episode) is one more input column
+    f, y = rollout_exit_frames(a, ["whole", "trimmed"], time=True)
+    assert f.tolist() == [[0, 0, 0], [1, -1, 1], [2, -2, 2], [3, -3, 3]] and y.tolist() == [0, 0, 1, 1]
 
 
 def test_detector_fit_and_the_gates_confirmation_and_latch():
@@ -88,6 +92,42 @@ def test_detector_fit_and_the_gates_confirmation_and_latch():
         flags.append(float(td.get(("exit", "flag"))))
     # set on the second consecutive done frame, latched through raw-looking frames, reset by is_init
     assert flags == [0, 0, 0, 0, 1, 1, 1, 0]
+
+
+def test_the_detectors_time_input():
+    """model.exit_detector_time: the gate counts the steps since is_init (its own state) and the detector reads
+    that count beside the features; a fit on frames that only time separates learns it."""
+    from tensordict import TensorDict
+
+    # frames that look alike: done from step 30 on (cooking only advances with time)
+    gen = torch.Generator().manual_seed(0)
+    steps = torch.arange(60.0).repeat(4)
+    feats = torch.randn(240, 3, generator=gen)
+    y = (steps >= 30).float()
+    assert fit_exit_detector(ExitDetector(3), feats, y)["train_accuracy"] < 0.7
+    det = ExitDetector(3, time=True)
+    assert det.linear.in_features == 4
+    fit = fit_exit_detector(det, detector_inputs(feats, steps, True), y)
+    assert fit["train_accuracy"] > 0.97
+    gate = ExitGate(det, ["whole"], threshold=0.5, confirm=2)
+    assert ("exit", "step") in gate.in_keys and ("next", "exit", "step") in gate.out_keys
+    state, flags, seen = {}, [], []
+    for t in range(70):
+        td = TensorDict({("observation", "feature", "whole"): torch.zeros(1, 3),
+                         "is_init": torch.tensor([[t in (0, 50)]])}, batch_size=[1])
+        for key, v in state.items():
+            td.set(key, v)
+        gate(td)
+        state = {k: td.get(("next", *k)) for k in (("exit", "count"), ("exit", "step"))}
+        flags.append(float(td.get(("exit", "flag"))))
+        seen.append(float(td.get(("next", "exit", "step"))))
+    assert seen[:3] == [1.0, 2.0, 3.0] and seen[50] == 1.0  # the count restarts at is_init
+    on = flags.index(1.0)
+    assert 29 <= on <= 33 and all(flags[on:50]) and not any(flags[50:])
+    with pytest.raises(ConfigError, match="exit_detector_time"):
+        c = tiny_model_config()
+        c.exit_flag, c.exit_detector_time = True, "yes"
+        validate(c)
 
 
 def test_layout_feedback_and_model_with_the_flag():
@@ -196,6 +236,26 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     new_model = torch.load(rl.run_dir / "checkpoints" / "final.pt", weights_only=True)["model"]
     assert all(torch.equal(v, new_model[k]) for k, v in old_mtrnn.items())  # the MTRNN as it was
     assert "exit_relabel.trials" in cli("train", "train.exit_relabel.trials=1").stderr.strip().splitlines()[-1]
+
+    # model.exit_detector_time on the finished run (resumed): the detector, of another form than the checkpoint's,
+    # is fitted on the demos with each frame's step, relabelled on the policy's frames, and deployed with its count
+    tm = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "train.exit_lead_steps=5",
+             "model.exit_detector_time=true", f"train.resume={r.run_dir}", *env, "collect.ingredients=[plain]",
+             "collect.heats=[190]", "train.exit_relabel.trials=1", "train.exit_relabel.workers=1",
+             "train.exit_relabel.doneness=0.2")
+    assert tm.returncode == 0, tm.stderr[-3000:]
+    assert "fitted on the demos" in tm.stderr and tm.summary["exit_detector"]["frames"] == d["frames"]
+    timed = torch.load(tm.run_dir / "checkpoints" / "final.pt", weights_only=True)
+    assert timed["model"]["exit_detector.linear.weight"].shape == (1, 51)
+    x = timed["exit_frames"]["features"]
+    assert x.shape[1] == 51 and x[:, -1].tolist() == list(range(x.shape[0]))  # one episode's steps 0, 1, ...
+    assert all(torch.equal(v, timed["model"][k]) for k, v in old_mtrnn.items())
+    arr = evaluate_one_episode(cli, tm.run_dir, env)
+    assert arr["input"][:, -1].tolist() == gate_rule(arr["exit_prob"][:, 0])
+    # a run whose rounds were made with the other form cannot go on with this one
+    bad = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "model.exit_detector_time=true",
+              f"train.resume={rl.run_dir}", "train.exit_relabel.trials=1")
+    assert bad.returncode == 2 and "model.exit_detector_time" in bad.stderr.strip().splitlines()[-1], bad.stderr[-2000:]
 
     # DAgger on the trained run (resumed): its rollouts carry the relabelling expert's phase, so the flag of
     # their steps comes from its decision to go home, as the demos' from theirs; CAEs trained again refit the detector

@@ -101,6 +101,10 @@ class ModelConfig:
     exit_threshold: float = 0.5
     #: consecutive "done" frames that set the flag; once set it stays set for the episode
     exit_confirm_steps: int = 3
+    #: the exit detector also reads the elapsed time t (steps since the episode's start; not in the paper,
+    #: issue 18): p[t] = sigmoid(w . f[t] + c t + b). Cooking only advances with time, so t separates a done
+    #: egg from a nearly done one that looks alike in the features; its step count is recurrent state.
+    exit_detector_time: bool = False
     #: "image": the policy runs the CAE encoders on ("observation","image",view); "feature": it reads
     #: precomputed ("observation","feature",view).
     image_input: str = "image"
@@ -320,6 +324,8 @@ def validate(cfg: Any, prefix: str = "model") -> Any:
         v = _get(cfg, "exit_confirm_steps")
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             _fail(f"{prefix}.exit_confirm_steps", "an integer >= 1", v)
+        if _has(cfg, "exit_detector_time") and not isinstance(_get(cfg, "exit_detector_time"), bool):
+            _fail(f"{prefix}.exit_detector_time", "a boolean", _get(cfg, "exit_detector_time"))
         if _get(cfg, "exit_flag") and not any(m in IMAGE_VIEWS for m in mods):
             _fail(f"{prefix}.exit_flag", "false without an image modality (the exit detector reads the CAE features)", True)
     return cfg

@@ -12,6 +12,8 @@ takes the decision out of the per-step joint regression:
   the frame's CAE features f[t] (both views), sets the flag after ``exit_confirm_steps`` consecutive frames
   with p[t] > ``exit_threshold``; set, it stays set for the episode (its count is recurrent state, reset at
   ``is_init`` like the MTRNN's).
+- ``model.exit_detector_time``: the detector also reads t, the steps since the episode's start (its own
+  count, recurrent state like the latch's): p[t] = sigmoid(w . f[t] + c t + b).
 - The detector (:func:`fit_exit_detector`) is fitted on the demos' frames *before* their way home: positive
   the last ``train.exit_lead_steps`` of them, negative the earlier ones. The way home itself is left out:
   its frames show the arm leaving the pan, a cue the detector would learn in place of the egg's look and
@@ -28,6 +30,8 @@ from torch import nn
 FLAG_KEY = ("exit", "flag")
 PROB_KEY = ("exit", "prob")
 COUNT_KEY = ("exit", "count")
+#: the steps since the episode's start, the detector's time input (``model.exit_detector_time``)
+STEP_KEY = ("exit", "step")
 #: the sim's mean doneness (``eval.scene_measures``), read by the privileged oracle gate only
 DONENESS_KEY = ("info", "doneness")
 #: the expert's phases (envs.expert.PHASES) in which the flag is set
@@ -59,17 +63,29 @@ class PhaseFlag(TensorDictModuleBase):
 
 
 class ExitDetector(nn.Module):
-    """p[t] = sigmoid(w . f[t] + b), f[t] the CAE features of the views in order (fitted by
-    :func:`fit_exit_detector`; the checkpoint holds ``weight`` [1, F] and ``bias`` [1])."""
+    """p[t] = sigmoid(w . f[t] + b), f[t] the CAE features of the views in order, or with ``time``
+    sigmoid(w . f[t] + c t + b), t the steps since the episode's start (fitted by :func:`fit_exit_detector` on
+    :func:`detector_inputs`; the checkpoint holds ``weight`` [1, F (+1)] and ``bias`` [1])."""
 
-    def __init__(self, n_features: int):
+    def __init__(self, n_features: int, time: bool = False):
         super().__init__()
-        self.linear = nn.Linear(int(n_features), 1)
+        self.time = bool(time)
+        self.linear = nn.Linear(int(n_features) + int(self.time), 1)
         nn.init.zeros_(self.linear.weight)
         nn.init.zeros_(self.linear.bias)
 
-    def forward(self, f: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(self.linear(f))
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x``: :func:`detector_inputs` [..., F (+1)]."""
+        return torch.sigmoid(self.linear(x))
+
+
+def detector_inputs(features: torch.Tensor, steps: torch.Tensor | None, time: bool) -> torch.Tensor:
+    """The detector's input: the features [..., F], with ``time`` the step t [...] appended as one more
+    column (float32)."""
+    x = features.to(torch.float32)
+    if not time:
+        return x
+    return torch.cat([x, steps.to(torch.float32).reshape(*x.shape[:-1], 1)], -1)
 
 
 class ExitGate(TensorDictModuleBase):
@@ -77,7 +93,9 @@ class ExitGate(TensorDictModuleBase):
     with p > ``threshold`` (state ``("exit", "count")``, capped at ``confirm``: once there it stays) and the
     flag ``("exit", "flag")`` = count >= ``confirm``. A missing state or ``is_init`` starts the count at 0.
     ``oracle`` (a diagnostic, ``eval.exit_oracle``): a frame counts where the sim's mean doneness
-    ``("info", "doneness")`` is >= it, in place of p > threshold (p is still written)."""
+    ``("info", "doneness")`` is >= it, in place of p > threshold (p is still written). A detector with
+    ``time`` reads the step t from the state ``("exit", "step")`` (0 where missing or at ``is_init``) and
+    writes t + 1 to ``("next", "exit", "step")``."""
 
     def __init__(self, detector: ExitDetector, views: list[str], threshold: float, confirm: int,
                  oracle: float | None = None):
@@ -87,18 +105,29 @@ class ExitGate(TensorDictModuleBase):
         self.threshold, self.confirm = float(threshold), int(confirm)
         self.oracle = None if oracle is None else float(oracle)
         self.in_keys = [("observation", "feature", v) for v in self.views] + [COUNT_KEY, "is_init"]
+        self.out_keys = [PROB_KEY, FLAG_KEY, ("next", *COUNT_KEY)]
+        if detector.time:
+            self.in_keys.append(STEP_KEY)
+            self.out_keys.append(("next", *STEP_KEY))
         if self.oracle is not None:
             self.in_keys.append(DONENESS_KEY)
-        self.out_keys = [PROB_KEY, FLAG_KEY, ("next", *COUNT_KEY)]
+
+    @staticmethod
+    def _state(td, key, shape, dtype) -> torch.Tensor:
+        """A state entry (0 where missing; reset to 0 where ``is_init``)."""
+        v = td.get(key, None)
+        v = torch.zeros(shape, dtype=dtype) if v is None else v.to(dtype).reshape(shape)
+        init = td.get("is_init", None)
+        if init is not None:
+            v = v * (~init.reshape(shape).to(torch.bool)).to(dtype)
+        return v
 
     def forward(self, td):
         f = torch.cat([td.get(("observation", "feature", v)).to(torch.float32) for v in self.views], -1)
-        p = self.detector(f)
-        count = td.get(COUNT_KEY, None)
-        count = torch.zeros_like(p) if count is None else count.to(p.dtype).reshape(p.shape)
-        init = td.get("is_init", None)
-        if init is not None:
-            count = count * (~init.reshape(p.shape).to(torch.bool)).to(p.dtype)
+        shape = (*f.shape[:-1], 1)
+        step = self._state(td, STEP_KEY, shape, torch.float32) if self.detector.time else None
+        p = self.detector(detector_inputs(f, step, self.detector.time))
+        count = self._state(td, COUNT_KEY, p.shape, p.dtype)
         latched = count >= self.confirm
         if self.oracle is None:
             done = p > self.threshold
@@ -111,6 +140,8 @@ class ExitGate(TensorDictModuleBase):
         td.set(PROB_KEY, p)
         td.set(FLAG_KEY, (count >= self.confirm).to(p.dtype))
         td.set(("next", *COUNT_KEY), count)
+        if step is not None:
+            td.set(("next", *STEP_KEY), step + 1.0)
         return td
 
 
@@ -127,9 +158,10 @@ def detector_labels(phases: torch.Tensor, mask: torch.Tensor, lead: int) -> tupl
     return label, use
 
 
-def rollout_exit_frames(arrays: dict, views, rule: str = "doneness", doneness: float = 0.99):
+def rollout_exit_frames(arrays: dict, views, rule: str = "doneness", doneness: float = 0.99, time: bool = False):
     """``train.exit_relabel``'s frames of one closed-loop episode (``evaluate``'s arrays with the scene
-    measures): the CAE features [n, F] (the ``views`` concatenated) of the frames before the flag is set
+    measures): the detector's inputs [n, F (+1)] (the ``views``' CAE features concatenated, with ``time`` the
+    step t of each frame appended: :func:`detector_inputs`) of the frames before the flag is set
     (``input[:, -1]``; after it, the way home) and their labels [n]: done where the egg's mean doneness >=
     ``doneness`` (``rule="doneness"``) or where no raw particle is left in the pan (``rule="no_raw"``)."""
     import numpy as np
@@ -139,17 +171,19 @@ def rollout_exit_frames(arrays: dict, views, rule: str = "doneness", doneness: f
     if rule not in EXIT_RELABEL_RULES:
         raise ValueError(f"rule: expected one of {list(EXIT_RELABEL_RULES)}, got {rule!r}")
     before = arrays["input"][:, -1] == 0.0
-    feats = np.concatenate([arrays[f"feature_{v}"] for v in views], -1)[before]
+    feats = np.concatenate([arrays[f"feature_{v}"] for v in views], -1)
+    x = detector_inputs(torch.as_tensor(feats), torch.arange(feats.shape[0]), time)[torch.as_tensor(before)]
     if rule == "doneness":
         done = arrays["doneness"][before, 0] >= float(doneness)
     else:  # "no_raw"
         done = arrays["raw"][before, 0] == 0
-    return torch.as_tensor(feats, dtype=torch.float32), torch.as_tensor(done, dtype=torch.float32)
+    return x, torch.as_tensor(done, dtype=torch.float32)
 
 
 def fit_exit_detector(detector: ExitDetector, features: torch.Tensor, labels: torch.Tensor, l2: float = 1e-3,
                       iters: int = 200) -> dict:
-    """Fit ``detector`` (in place) by L2-regularised logistic regression on ``features`` [N, F] / ``labels``
+    """Fit ``detector`` (in place) by L2-regularised logistic regression on ``features`` [N, F (+1)]
+    (:func:`detector_inputs`) / ``labels``
     [N] (float64 L-BFGS on standardised features, folded back into the layer: deterministic). Returns the
     fit's summary: frames, positives, the training accuracy at p > 0.5, the loss."""
     X = features.to(torch.float64)

@@ -57,7 +57,8 @@ class EggModel(nn.Module):
         if getattr(cfg, "exit_flag", False):  # model.exit_flag: the exit detector (egg_agent/policy/exit_flag.py)
             from egg_agent.policy.exit_flag import ExitDetector
 
-            self.exit_detector = ExitDetector(sum(b - a for m, a, b in self.layout if m in IMAGE_VIEWS))
+            self.exit_detector = ExitDetector(sum(b - a for m, a, b in self.layout if m in IMAGE_VIEWS),
+                                              time=bool(getattr(cfg, "exit_detector_time", False)))
         if self.policy_name == "mtrnn":
             self.mtrnn = MTRNN(MTRNNCell.from_config(self.layout, cfg))
         else:

@@ -36,10 +36,10 @@ def state_keys() -> dict:
     """Every policy's recurrent-state names -> tensordict keys (what a rollout env's primer carries)."""
     from egg_agent.policy.act import STATE_KEYS as ACT_KEYS
     from egg_agent.policy.bc_rnn import STATE_KEYS as BC_KEYS
-    from egg_agent.policy.exit_flag import COUNT_KEY
+    from egg_agent.policy.exit_flag import COUNT_KEY, STEP_KEY
     from egg_agent.policy.mtrnn import STATE_KEYS as MTRNN_KEYS
 
-    return {**MTRNN_KEYS, **ACT_KEYS, **BC_KEYS, "exit_count": COUNT_KEY}
+    return {**MTRNN_KEYS, **ACT_KEYS, **BC_KEYS, "exit_count": COUNT_KEY, "exit_step": STEP_KEY}
 
 
 def state_sizes_of(model) -> dict:
@@ -52,6 +52,8 @@ def state_sizes_of(model) -> dict:
         sizes = dict(model.net.state_sizes())
     if getattr(model.cfg, "exit_flag", False):  # the exit gate's latch (egg_agent/policy/exit_flag.py)
         sizes["exit_count"] = 1 if model.policy_name == "mtrnn" else [1]
+        if getattr(model.cfg, "exit_detector_time", False):  # the detector's step count
+            sizes["exit_step"] = 1 if model.policy_name == "mtrnn" else [1]
     return sizes
 
 

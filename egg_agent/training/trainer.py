@@ -541,11 +541,14 @@ class Trainer:
         return td.select(*keys), mask, phases, label, use
 
     def demo_exit_frames(self, data=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """The exit detector's demo frames: the CAE features [N, F] of the frames before each way home and
-        their labels [N] (from :meth:`demo_exit_data`, or ``data`` already read)."""
+        """The exit detector's demo frames: its inputs [N, F (+1)] (the CAE features, with
+        ``model.exit_detector_time`` the step) of the frames before each way home and their labels [N] (from :meth:`demo_exit_data`, or ``data`` already read)."""
+        from egg_agent.policy.exit_flag import detector_inputs
+
         feats, _, _, label, use = self.demo_exit_data() if data is None else data
         f = torch.cat([feats.get(("observation", "feature", v)).to(torch.float32) for v in self.image_views()], -1)
-        return f[use], label[use]
+        steps = torch.arange(f.shape[1]).expand(f.shape[:2])
+        return detector_inputs(f, steps, bool(self.model_cfg.exit_detector_time))[use], label[use]
 
     def exit_relabel_rounds_done(self) -> int:
         """How many ``train.exit_relabel`` rounds this run has done (its history's entries)."""
@@ -577,8 +580,8 @@ class Trainer:
         acc = run_episodes(schedule, env_config_for(self.cfg, self.model_cfg),
                            dict(ckpt_path=str(path), kind="model", threads=1), int(r.workers), 64,
                            state_sizes_of(self.model), to_container(self.cfg.eval.safety), scene_measures=True)
-        frames = [rollout_exit_frames(episode_arrays(acc, s.index), self.image_views(), str(r.rule), float(r.doneness))
-                  for s in schedule]
+        frames = [rollout_exit_frames(episode_arrays(acc, s.index), self.image_views(), str(r.rule), float(r.doneness),
+                                      bool(self.model_cfg.exit_detector_time)) for s in schedule]
         roll_f, roll_y = torch.cat([f for f, _ in frames]), torch.cat([y for _, y in frames])
         if self.exit_frames is not None:  # the earlier rounds' frames
             self.exit_frames = {"features": torch.cat([self.exit_frames["features"], roll_f]),
@@ -607,7 +610,14 @@ class Trainer:
         home; positive its last ``train.exit_lead_steps``: :func:`~egg_agent.policy.exit_flag.detector_labels`)
         and record the fit, and per demo the step the fitted gate would set the flag at against the step the
         expert went home at, in the history (``exit_detector``). Deterministic, so a resumed run refits the same."""
-        from egg_agent.policy.exit_flag import COUNT_KEY, FLAG_KEY, ExitGate, fit_exit_detector, phase_flag
+        from egg_agent.policy.exit_flag import (
+            COUNT_KEY,
+            FLAG_KEY,
+            STEP_KEY,
+            ExitGate,
+            fit_exit_detector,
+            phase_flag,
+        )
 
         data = self.demo_exit_data()
         feats, mask, phases, _, _ = data
@@ -618,14 +628,14 @@ class Trainer:
         # per demo: where the deployed gate (threshold, confirmation, latch) sets the flag on the demo's own frames
         gate = ExitGate(self.model.exit_detector, self.image_views(), float(self.model_cfg.exit_threshold),
                         int(self.model_cfg.exit_confirm_steps))
-        flags, count = [], None
+        flags, state = [], {}
         with torch.no_grad():
             for t in range(mask.shape[1]):
                 step = feats[:, t].clone().set("is_init", torch.full((mask.shape[0], 1), t == 0))
-                if count is not None:
-                    step.set(COUNT_KEY, count)
+                for key, v in state.items():
+                    step.set(key, v)
                 gate(step)
-                count = step.get(("next", *COUNT_KEY))
+                state = {key: step.get(("next", *key)) for key in (COUNT_KEY, STEP_KEY) if ("next", *key) in step.keys(True)}
                 flags.append(step.get(FLAG_KEY)[:, 0].bool())
         on = torch.stack(flags, 1) & mask
         set_at = torch.where(on.any(1), on.float().argmax(1), torch.full((mask.shape[0],), -1))
@@ -978,15 +988,25 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     norm = Normalizer.from_state_dict(resume["normalizer"]) if resume else ds.fit_normalizer(cfg.data.norm)
     policy_cfg = policy_config_from_dict(cfg.get("policy"))
     model = build_model(model_cfg, None if policy_cfg.name == "mtrnn" else policy_cfg)
+    detector_changed = False
     if resume:
+        state = dict(resume["model"])
+        if model_cfg.exit_flag:  # a detector of another form (model.exit_detector_time) is fitted again below
+            mine = {k: v for k, v in model.state_dict().items() if k.startswith("exit_detector.")}
+            detector_changed = any(k not in state or state[k].shape != v.shape for k, v in mine.items())
+            if detector_changed:
+                state.update(mine)
         try:
-            model.load_state_dict(resume["model"])
+            model.load_state_dict(state)
         except RuntimeError as err:
             raise ConfigError(f"train.resume: the checkpoint {resume['path']} does not match this model "
                               f"({str(err).splitlines()[0]})") from None
         note(f"resuming from {resume['path']} (stage {resume['stage']}, epoch {resume['epoch']})")
 
     trainer = Trainer(cfg, run_dir, ds, model, model_cfg, norm, gen, resume)
+    if detector_changed and (trainer.exit_relabel_rounds_done() or trainer.exit_frames is not None):
+        raise ConfigError(f"train.resume: {resume['path']} holds relabelling rounds of an exit detector of another "
+                          "form (model.exit_detector_time): resume the run before its rounds")
     cae_from = None
     if t.cae_from and resume:
         note("note: train.cae_from is ignored when resuming (the checkpoint holds the CAEs)")
@@ -1000,6 +1020,9 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
             continue
         torch.set_num_threads(int(t.threads) if stage in ("mtrnn", "dagger") else int(t.cae_threads) or default_threads)
         getattr(trainer, f"stage_{stage}")()
+    if detector_changed:
+        note("exit detector: of another form than the checkpoint's (model.exit_detector_time): fitted on the demos")
+        trainer.fit_exit_detector()
     if model_cfg.exit_flag and int(t.exit_relabel.trials) > 0 and trainer.policy_stage in trainer.done:
         if 0 < trainer.exit_relabel_rounds_done() < int(t.exit_relabel.rounds) and trainer.exit_frames is None:
             raise ConfigError(f"train.exit_relabel.rounds: {t.resume} holds no rollout frames of its earlier "
