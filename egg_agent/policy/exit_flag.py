@@ -183,9 +183,9 @@ def rollout_exit_frames(arrays: dict, views, rule: str = "doneness", doneness: f
 def fit_exit_detector(detector: ExitDetector, features: torch.Tensor, labels: torch.Tensor, l2: float = 1e-3,
                       iters: int = 200) -> dict:
     """Fit ``detector`` (in place) by L2-regularised logistic regression on ``features`` [N, F (+1)]
-    (:func:`detector_inputs`) / ``labels``
-    [N] (float64 L-BFGS on standardised features, folded back into the layer: deterministic). Returns the
-    fit's summary: frames, positives, the training accuracy at p > 0.5, the loss."""
+    (:func:`detector_inputs`) / ``labels`` [N] (float64 L-BFGS on standardised inputs, folded back into the
+    layer: deterministic). Returns the fit's summary: frames, positives, the training accuracy at p > 0.5,
+    the loss."""
     X = features.to(torch.float64)
     y = labels.to(torch.float64)
     if X.shape[0] == 0 or y.sum() == 0 or y.sum() == y.numel():

@@ -542,7 +542,8 @@ class Trainer:
 
     def demo_exit_frames(self, data=None) -> tuple[torch.Tensor, torch.Tensor]:
         """The exit detector's demo frames: its inputs [N, F (+1)] (the CAE features, with
-        ``model.exit_detector_time`` the step) of the frames before each way home and their labels [N] (from :meth:`demo_exit_data`, or ``data`` already read)."""
+        ``model.exit_detector_time`` the step) of the frames before each way home and their labels [N] (from
+        :meth:`demo_exit_data`, or ``data`` already read)."""
         from egg_agent.policy.exit_flag import detector_inputs
 
         feats, _, _, label, use = self.demo_exit_data() if data is None else data
