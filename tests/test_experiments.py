@@ -83,6 +83,7 @@ def test_constant_gate_ablation_differs_only_in_the_constant():
      {"trials": 2, "workers": 2, "doneness": 0.99, "rounds": 2, "rule": "doneness"}),
     ("exit_relabel_cpu", "exit_relabel_noraw_cpu", ("train", "exit_relabel"),
      {"trials": 2, "workers": 2, "doneness": 0.99, "rounds": 1, "rule": "no_raw"}),
+    ("exit_flag_cpu", "exit_flag_time_cpu", ("model", "exit_detector_time"), True),
     ("exit_relabel_cpu", "exit_relabel_time_cpu", ("model", "exit_detector_time"), True),
 ])
 def test_ladder_rungs_differ_from_the_rung_below_in_one_key(base, rung, path, value):
