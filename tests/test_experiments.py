@@ -69,6 +69,17 @@ def test_constant_gate_ablation_differs_only_in_the_constant():
     assert a == b
 
 
+def test_quickstart_exit_time_is_the_quickstart_with_the_timed_exit_flag():
+    from omegaconf import OmegaConf
+
+    a = OmegaConf.to_container(compose_train("+experiment=quickstart"))
+    b = OmegaConf.to_container(compose_train("+experiment=quickstart_exit_time"))
+    assert (a["model"].pop("exit_flag"), a["model"].pop("exit_detector_time")) == (False, False)
+    assert (b["model"].pop("exit_flag"), b["model"].pop("exit_detector_time")) == (True, True)
+    assert (a.pop("name"), b.pop("name")) == ("quickstart", "quickstart_exit_time")
+    assert a == b
+
+
 @pytest.mark.parametrize("base,rung,path,value", [
     ("dagger_cpu", "dart_cpu", ("collect", "command_noise"), 0.02),
     ("dagger_cpu", "image_weight_cpu", ("train", "loss_weights"), {"image": 0.1}),
