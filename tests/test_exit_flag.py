@@ -252,6 +252,13 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     assert all(torch.equal(v, timed["model"][k]) for k, v in old_mtrnn.items())
     arr = evaluate_one_episode(cli, tm.run_dir, env)
     assert arr["input"][:, -1].tolist() == gate_rule(arr["exit_prob"][:, 0])
+    # p[t] of the deployed gate is the detector on [features, t]: the step count carried between env steps
+    f = torch.as_tensor(np.concatenate([arr["feature_whole"], arr["feature_trimmed"]], -1))
+    x = detector_inputs(f, torch.arange(f.shape[0]), True)
+    w, b = timed["model"]["exit_detector.linear.weight"], timed["model"]["exit_detector.linear.bias"]
+    gap = np.abs(torch.sigmoid(x @ w.T + b)[:, 0].numpy() - arr["exit_prob"][:, 0]).max()
+    frozen = np.abs(torch.sigmoid(x[:, :-1] @ w[:, :-1].T + b)[:, 0].numpy() - arr["exit_prob"][:, 0]).max()
+    assert gap < 2e-3 < frozen  # a count stuck at 0 would not match (measured here: 3e-4 against 0.88)
     # a run whose rounds were made with the other form cannot go on with this one
     bad = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "model.exit_detector_time=true",
               f"train.resume={rl.run_dir}", "train.exit_relabel.trials=1")
