@@ -292,11 +292,13 @@ def gate_rule(p, threshold=0.5, confirm=3):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("policy,extra", [("bc_rnn", ["policy.bc_rnn.epochs=2", "policy.bc_rnn.hidden_size=16"])])
+@pytest.mark.parametrize("policy,extra", [("bc_rnn", ["policy.bc_rnn.epochs=2", "policy.bc_rnn.hidden_size=16",
+                                                      "model.exit_detector_time=true"])])
 def test_the_other_policies_read_the_exit_flag(cli, home_demos, policy, extra):
     """ACT and BC-RNN read T[t] too: with model.exit_flag their input gains the flag, the detector is fitted
     before their stage, and at deployment the gate sets it, its latch carried with their recurrent state
-    (issue 19: the remedies applied alike; one of the two here, the path is the same: the policy registry)."""
+    (issue 19: the remedies applied alike; one of the two here, the path is the same: the policy registry), and
+    with the detector's time input its step count too."""
     r = cli("train", f"data.paths=[{home_demos}]", *SIZES, f"policy={policy}", *extra, "model.exit_flag=true",
             "train.exit_lead_steps=5")
     assert r.returncode == 0, r.stderr[-3000:]
@@ -306,6 +308,11 @@ def test_the_other_policies_read_the_exit_flag(cli, home_demos, policy, extra):
     env = [f"env.{k}={v}" for k, v in HOME_ENV.items() if k != "time_limit_steps"] + ["env.time_limit_steps=60"]
     arr = evaluate_one_episode(cli, r.run_dir, env)
     assert arr["input"].shape[1] == 69 and arr["input"][:, -1].tolist() == gate_rule(arr["exit_prob"][:, 0])
+    if "model.exit_detector_time=true" in extra:  # p[t] is the detector on [features, t]: the count carried
+        f = torch.as_tensor(np.concatenate([arr["feature_whole"], arr["feature_trimmed"]], -1))
+        w, b = ck["model"]["exit_detector.linear.weight"], ck["model"]["exit_detector.linear.bias"]
+        p = torch.sigmoid(detector_inputs(f, torch.arange(f.shape[0]), True) @ w.T + b)[:, 0].numpy()
+        assert w.shape == (1, 51) and np.abs(p - arr["exit_prob"][:, 0]).max() < 2e-3
 
 
 def test_exit_overrides_need_a_model_with_the_flag(cli, tmp_path):
