@@ -977,6 +977,13 @@ def write_reconstruction_grid(cae, frames: torch.Tensor, n: int, path: Path) -> 
 # --------------------------------------------------------------------------------------------------
 
 
+def refit_changed_detector(trainer: Trainer) -> None:
+    """Fit an exit detector of another form than the resumed checkpoint's on the demos."""
+    note("exit detector: of another form than the checkpoint's (model.exit_detector_time): fitted on the demos")
+    trainer.fit_exit_detector()
+    return False
+
+
 def train(cfg: DictConfig, run_dir: Path) -> dict:
     """The ``train`` command's work (module docstring); returns the summary."""
     t = cfg.train
@@ -1015,15 +1022,20 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         cae_from = load_trained_caes(trainer, t.cae_from)
     stages = [s for s in ("cae", "features", "mtrnn", "dagger") if s in t.stages]
     default_threads = torch.get_num_threads()
+    # a detector of another form on a run whose policy stage is done (that stage fits it when it runs): fitted
+    # once the features are encoded, before anything rolls the policy out (DAgger, the relabelling)
+    refit_detector = detector_changed and trainer.policy_stage in trainer.done
     for stage in stages:
         done_as = trainer.policy_stage if stage == "mtrnn" else stage  # the policy stage is done as its algorithm
         if done_as in trainer.done and not (stage == "features" and trainer.image_views()):
             continue
+        if refit_detector and stage == "dagger":
+            refit_changed_detector(trainer)
+            refit_detector = False
         torch.set_num_threads(int(t.threads) if stage in ("mtrnn", "dagger") else int(t.cae_threads) or default_threads)
         getattr(trainer, f"stage_{stage}")()
-    if detector_changed:
-        note("exit detector: of another form than the checkpoint's (model.exit_detector_time): fitted on the demos")
-        trainer.fit_exit_detector()
+    if refit_detector:
+        refit_changed_detector(trainer)
     if model_cfg.exit_flag and int(t.exit_relabel.trials) > 0 and trainer.policy_stage in trainer.done:
         if 0 < trainer.exit_relabel_rounds_done() < int(t.exit_relabel.rounds) and trainer.exit_frames is None:
             raise ConfigError(f"train.exit_relabel.rounds: {t.resume} holds no rollout frames of its earlier "
