@@ -147,6 +147,34 @@ def test_bad_select_stages_are_config_errors(overrides):
         validate(compose_train(*overrides))
 
 
+def test_dagger_exit_time_is_exit_flag_time_with_dagger_cpus_rounds():
+    """Issue 18: the timed exit flag's recipe with dagger_cpu's DAgger stage (its rounds, betas, epochs)."""
+    from omegaconf import OmegaConf
+
+    a = OmegaConf.to_container(compose_train("+experiment=exit_flag_time_cpu"))
+    b = OmegaConf.to_container(compose_train("+experiment=dagger_exit_time_cpu"))
+    d = OmegaConf.to_container(compose_train("+experiment=dagger_cpu"))
+    assert a["train"].pop("stages") == ["cae", "features", "mtrnn"]
+    assert b["train"].pop("stages") == d["train"]["stages"] == ["cae", "features", "mtrnn", "dagger"]
+    assert b["train"]["dagger"] == d["train"]["dagger"] != a["train"]["dagger"]
+    assert b["model"]["exit_detector_time"] is True and d["model"]["exit_flag"] is False
+    a["train"].pop("dagger"), b["train"].pop("dagger")
+    assert (a.pop("name"), b.pop("name")) == ("exit_flag_time_cpu", "dagger_exit_time_cpu")
+    assert a == b
+
+
+def test_bc_rnn_exit_time_differs_from_exit_flag_time_only_in_the_policy():
+    """Issue 19: BC-RNN with exit_flag_time_cpu's remedies (clip, exit flag, the timed detector fitted on the demos)."""
+    from omegaconf import OmegaConf
+
+    a = OmegaConf.to_container(compose_train("+experiment=exit_flag_time_cpu"))
+    b = OmegaConf.to_container(compose_train("+experiment=bc_rnn_exit_time_cpu"))
+    assert (a["policy"].pop("name"), b["policy"].pop("name")) == ("mtrnn", "bc_rnn")
+    assert b["model"]["exit_detector_time"] is True and b["train"]["exit_relabel"]["trials"] == 0
+    assert (a.pop("name"), b.pop("name")) == ("exit_flag_time_cpu", "bc_rnn_exit_time_cpu")
+    assert a == b
+
+
 def test_bc_rnn_exit_differs_from_exit_relabel_only_in_the_policy():
     """Issue 19: BC-RNN with the MTRNN's closed-loop remedies (clip, exit flag, relabelled detector)."""
     from omegaconf import OmegaConf
