@@ -163,25 +163,18 @@ def test_dagger_exit_time_is_exit_flag_time_with_dagger_cpus_rounds():
     assert a == b
 
 
-def test_bc_rnn_exit_time_differs_from_exit_flag_time_only_in_the_policy():
-    """Issue 19: BC-RNN with exit_flag_time_cpu's remedies (clip, exit flag, the timed detector fitted on the demos)."""
+@pytest.mark.parametrize("base,rung,relabel_trials,timed", [
+    ("exit_relabel_cpu", "bc_rnn_exit_cpu", 2, False),  # clip, exit flag, the detector relabelled on rollouts
+    ("exit_flag_time_cpu", "bc_rnn_exit_time_cpu", 0, True),  # clip, exit flag, the timed detector on the demos
+])
+def test_bc_rnn_rungs_differ_from_their_mtrnn_rung_only_in_the_policy(base, rung, relabel_trials, timed):
+    """Issue 19: BC-RNN with the MTRNN's closed-loop remedies."""
     from omegaconf import OmegaConf
 
-    a = OmegaConf.to_container(compose_train("+experiment=exit_flag_time_cpu"))
-    b = OmegaConf.to_container(compose_train("+experiment=bc_rnn_exit_time_cpu"))
+    a = OmegaConf.to_container(compose_train(f"+experiment={base}"))
+    b = OmegaConf.to_container(compose_train(f"+experiment={rung}"))
     assert (a["policy"].pop("name"), b["policy"].pop("name")) == ("mtrnn", "bc_rnn")
-    assert b["model"]["exit_detector_time"] is True and b["train"]["exit_relabel"]["trials"] == 0
-    assert (a.pop("name"), b.pop("name")) == ("exit_flag_time_cpu", "bc_rnn_exit_time_cpu")
-    assert a == b
-
-
-def test_bc_rnn_exit_differs_from_exit_relabel_only_in_the_policy():
-    """Issue 19: BC-RNN with the MTRNN's closed-loop remedies (clip, exit flag, relabelled detector)."""
-    from omegaconf import OmegaConf
-
-    a = OmegaConf.to_container(compose_train("+experiment=exit_relabel_cpu"))
-    b = OmegaConf.to_container(compose_train("+experiment=bc_rnn_exit_cpu"))
-    assert (a["policy"].pop("name"), b["policy"].pop("name")) == ("mtrnn", "bc_rnn")
-    assert b["model"]["exit_flag"] is True and b["train"]["exit_relabel"]["trials"] == 2
-    assert (a.pop("name"), b.pop("name")) == ("exit_relabel_cpu", "bc_rnn_exit_cpu")
+    assert b["model"]["exit_flag"] is True and b["train"]["exit_relabel"]["trials"] == relabel_trials
+    assert b["model"]["exit_detector_time"] is timed
+    assert (a.pop("name"), b.pop("name")) == (base, rung)
     assert a == b
