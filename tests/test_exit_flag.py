@@ -264,14 +264,20 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
               f"train.resume={rl.run_dir}", "train.exit_relabel.trials=1")
     assert bad.returncode == 2 and "model.exit_detector_time" in bad.stderr.strip().splitlines()[-1], bad.stderr[-2000:]
 
-    # DAgger on the trained run (resumed): its rollouts carry the relabelling expert's phase, so the flag of
-    # their steps comes from its decision to go home, as the demos' from theirs; CAEs trained again refit the detector
+    # DAgger on the trained run (resumed, with the time input: dagger_exit_time_cpu's path): the detector of
+    # another form is fitted on the demos before the first round rolls the policy out, and again after the CAEs'
+    # epochs; the rollouts carry the relabelling expert's phase, so the flag of their steps comes from its decision
+    # to go home, as the demos' from theirs
     dg = cli("train", f"data.paths=[{home_demos}]", *SIZES, *env, "model.exit_flag=true", "train.exit_lead_steps=5",
-             f"train.resume={r.run_dir}", "collect.ingredients=[plain]", "collect.heats=[190]",
-             "train.stages=[cae,features,mtrnn,dagger]", "train.dagger.rounds=1", "train.dagger.trials=1",
-             "train.dagger.epochs=2", "train.dagger.workers=1", "train.dagger.cae_epochs=1")
+             "model.exit_detector_time=true", f"train.resume={r.run_dir}", "collect.ingredients=[plain]",
+             "collect.heats=[190]", "train.stages=[cae,features,mtrnn,dagger]", "train.dagger.rounds=1",
+             "train.dagger.trials=1", "train.dagger.epochs=2", "train.dagger.workers=1", "train.dagger.cae_epochs=1")
     assert dg.returncode == 0, dg.stderr[-3000:]
-    assert dg.summary["epochs"]["dagger"] == 2 and dg.stderr.count("exit detector:") == 1  # refit after the CAEs'
+    assert dg.summary["epochs"]["dagger"] == 2 and dg.stderr.count("of another form") == 1
+    assert dg.stderr.count("frames positive") == 2  # before the round, after the CAEs' epochs
+    rolled = torch.load(dg.run_dir / "checkpoints" / "round_0.pt", weights_only=True)["model"]  # rolled out round 0
+    assert rolled["exit_detector.linear.weight"].shape == (1, 51)
+    assert rolled["exit_detector.linear.weight"][0, -1] != 0  # fitted with its time input, not the zero init
     rollout = EggDataset(dg.run_dir / "dagger" / "round_0")
     phase = rollout.load_episode(0, with_features=False).get("expert_phase")
     assert len(rollout) == 1 and phase.numel() == rollout.episodes[0]["length"] and (phase != PHASE_ID["hold"]).any()

@@ -981,7 +981,6 @@ def refit_changed_detector(trainer: Trainer) -> None:
     """Fit an exit detector of another form than the resumed checkpoint's on the demos."""
     note("exit detector: of another form than the checkpoint's (model.exit_detector_time): fitted on the demos")
     trainer.fit_exit_detector()
-    return False
 
 
 def train(cfg: DictConfig, run_dir: Path) -> dict:
