@@ -264,8 +264,8 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
               f"train.resume={rl.run_dir}", "train.exit_relabel.trials=1")
     assert bad.returncode == 2 and "model.exit_detector_time" in bad.stderr.strip().splitlines()[-1], bad.stderr[-2000:]
 
-    # DAgger on the trained run (resumed, with the time input: dagger_exit_time_cpu's path): the detector of
-    # another form is fitted on the demos before the first round rolls the policy out, and again after the CAEs'
+    # DAgger on the trained run (resumed with the time input, a detector of another form than the checkpoint's):
+    # the detector is fitted on the demos before the first round rolls the policy out, and again after the CAEs'
     # epochs; the rollouts carry the relabelling expert's phase, so the flag of their steps comes from its decision
     # to go home, as the demos' from theirs
     dg = cli("train", f"data.paths=[{home_demos}]", *SIZES, *env, "model.exit_flag=true", "train.exit_lead_steps=5",
