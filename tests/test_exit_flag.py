@@ -253,11 +253,8 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     arr = evaluate_one_episode(cli, tm.run_dir, env)
     assert arr["input"][:, -1].tolist() == gate_rule(arr["exit_prob"][:, 0])
     # p[t] of the deployed gate is the detector on [features, t]: the step count carried between env steps
-    f = torch.as_tensor(np.concatenate([arr["feature_whole"], arr["feature_trimmed"]], -1))
-    x = detector_inputs(f, torch.arange(f.shape[0]), True)
-    w, b = timed["model"]["exit_detector.linear.weight"], timed["model"]["exit_detector.linear.bias"]
-    gap = np.abs(torch.sigmoid(x @ w.T + b)[:, 0].numpy() - arr["exit_prob"][:, 0]).max()
-    frozen = np.abs(torch.sigmoid(x[:, :-1] @ w[:, :-1].T + b)[:, 0].numpy() - arr["exit_prob"][:, 0]).max()
+    gap = np.abs(timed_detector_p(arr, timed["model"]) - arr["exit_prob"][:, 0]).max()
+    frozen = np.abs(timed_detector_p(arr, timed["model"], counting=False) - arr["exit_prob"][:, 0]).max()
     assert gap < 2e-3 < frozen  # a count stuck at 0 would not match (measured here: 3e-4 against 0.88)
     # a run whose rounds were made with the other form cannot go on with this one
     bad = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "model.exit_detector_time=true",
@@ -288,6 +285,15 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     assert real.returncode != 0 and "Traceback" not in real.stderr and "expert_phase" in real.stderr.strip().splitlines()[-1]
 
 
+def timed_detector_p(arr, state, counting=True) -> np.ndarray:
+    """p[t] of the timed exit detector in checkpoint ``state`` on an evaluated episode's CAE features and the
+    steps 0, 1, ... (``counting``) or a count stuck at 0, computed here from the weights."""
+    f = torch.as_tensor(np.concatenate([arr["feature_whole"], arr["feature_trimmed"]], -1))
+    steps = torch.arange(f.shape[0]) if counting else torch.zeros(f.shape[0])
+    w, b = state["exit_detector.linear.weight"], state["exit_detector.linear.bias"]
+    return torch.sigmoid(detector_inputs(f, steps, True) @ w.T + b)[:, 0].numpy()
+
+
 def gate_rule(p, threshold=0.5, confirm=3):
     """The flag the gate sets on recorded probabilities: after ``confirm`` consecutive frames above ``threshold``."""
     run, want = 0, []
@@ -315,10 +321,9 @@ def test_the_other_policies_read_the_exit_flag(cli, home_demos, policy, extra):
     arr = evaluate_one_episode(cli, r.run_dir, env)
     assert arr["input"].shape[1] == 69 and arr["input"][:, -1].tolist() == gate_rule(arr["exit_prob"][:, 0])
     if "model.exit_detector_time=true" in extra:  # p[t] is the detector on [features, t]: the count carried
-        f = torch.as_tensor(np.concatenate([arr["feature_whole"], arr["feature_trimmed"]], -1))
-        w, b = ck["model"]["exit_detector.linear.weight"], ck["model"]["exit_detector.linear.bias"]
-        p = torch.sigmoid(detector_inputs(f, torch.arange(f.shape[0]), True) @ w.T + b)[:, 0].numpy()
-        assert w.shape == (1, 51) and np.abs(p - arr["exit_prob"][:, 0]).max() < 2e-3
+        p = timed_detector_p(arr, ck["model"])
+        assert ck["model"]["exit_detector.linear.weight"].shape == (1, 51)
+        assert np.abs(p - arr["exit_prob"][:, 0]).max() < 2e-3
 
 
 def test_exit_overrides_need_a_model_with_the_flag(cli, tmp_path):
