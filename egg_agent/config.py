@@ -93,6 +93,10 @@ class DaggerConfig:
     #: after each round's rollouts, this many more CAE epochs (Eq. 1) on the demos' and every round's frames
     #: so far, then every feature re-encoded (0 = off: the CAEs stay as trained on the demos)
     cae_epochs: int = 0
+    #: who decides the relabelling expert's exit: "expert" (the egg, as in its demos) or "policy" (the
+    #: policy's own exit flag, ``model.exit_flag`` only: the rounds' flag in T[t] then follows the flag the
+    #: policy deploys with; :mod:`egg_agent.rollout.dagger`)
+    exit_from: str = "expert"
 
 
 @dataclass
@@ -551,6 +555,9 @@ def validate(cfg: DictConfig) -> None:
     for key in ("trials", "epochs", "workers"):
         _check(dg[key] >= 1, f"train.dagger.{key}", "an integer >= 1", dg[key])
     _check(dg.cae_epochs >= 0, "train.dagger.cae_epochs", "an integer >= 0 (0: off)", dg.cae_epochs)
+    _check(dg.exit_from in ("expert", "policy"), "train.dagger.exit_from", "'expert' or 'policy'", dg.exit_from)
+    _check(dg.exit_from == "expert" or cfg.model.exit_flag, "train.dagger.exit_from",
+           "'expert' without model.exit_flag (the policy has no exit flag to follow)", dg.exit_from)
     _check(t.select.every >= 0, "train.select.every", "an integer >= 0 (0: off)", t.select.every)
     for key in ("trials", "workers"):
         _check(t.select[key] >= 1, f"train.select.{key}", "an integer >= 1", t.select[key])

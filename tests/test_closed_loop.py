@@ -13,6 +13,7 @@ import torch
 
 from egg_agent.rollout.episodes import DAGGER_BASE, EpisodeSpec
 from egg_agent.rollout.runner import make_rollout_env
+from envs.expert import PHASE_ID
 from envs.expert.scripted import ExpertConfig
 
 TINY = dict(n_particles=24, cook_speed=4.0, time_limit_steps=40, image_size=32, home_hold_steps=2)
@@ -202,6 +203,46 @@ def _leave_for_home_rollout(sync_exit: bool, leave: int = 70, steps: int = 120):
         td = td.get("next")
     env.close()
     return np.array(label_gap), np.array(arm_gap)
+
+
+def _flag_rollout(exit_from: str, flag_on: int | None, steps: int = 120):
+    """A "policy" episode that executes the relabeller's labels, its policy's exit flag ``("exit", "flag")`` 0
+    before step ``flag_on`` and 1 from it (None: never). Returns the relabeller's phase per step."""
+    cfg = dict(n_particles=40, cook_speed=2.0, time_limit_steps=steps, image_size=32, heat_transfer_jitter=0.0)
+    expert = dict(stroke_pattern="rose", approach_angle_deg=[-130, -105], rim_direction=1, rim_circles=[1, 1])
+    env = make_rollout_env([EpisodeSpec(0, "plain", 190.0, 0, DAGGER_BASE, "policy")], cfg, expert_cfg=expert,
+                           label_expert=True, beta=0.0, exit_from=exit_from)
+    td = env.reset()
+    phases = []
+    for t in range(steps):
+        phases.append(int(td.get(("actor", "phase"))))
+        td.set("action", td.get(("actor", "action")).clone())
+        td.set(("exit", "flag"), torch.tensor([float(flag_on is not None and t >= flag_on)]))
+        td = env.step(td)
+        if bool(td.get(("next", "done"))):
+            break
+        td = td.get("next")
+    env.close()
+    return np.array(phases)
+
+
+def test_relabeller_follows_the_policys_exit_flag():
+    """``exit_from="policy"`` (train.dagger.exit_from): the relabeller goes home the step after the policy's
+    flag is set, from mid-stroke, and never before it, not even at the time limit's give-up point, where
+    the egg-deciding relabeller goes home."""
+    home = (PHASE_ID["return"], PHASE_ID["hold"])
+    own = _flag_rollout("expert", None)
+    assert np.isin(own[-10:], home).all()  # its own decision (the give-up point, then the stroke's end): home
+    never = _flag_rollout("policy", None)
+    assert len(never) == 120 > len(own) and not np.isin(never, home).any()  # the flag never set: cooks to the end
+    on = 60
+    synced = _flag_rollout("policy", on)
+    assert synced[on] in (PHASE_ID["stir"], PHASE_ID["flip"], PHASE_ID["cut"])  # mid-stroke when the flag comes
+    assert not np.isin(synced[:on + 1], home).any() and np.isin(synced[on + 1:], home).all()
+    np.testing.assert_array_equal(synced[:on + 1], never[:on + 1])  # the same episode until the flag
+    with pytest.raises(ValueError, match="exit_from"):
+        make_rollout_env([EpisodeSpec(0, "plain", 190.0, 0, DAGGER_BASE, "policy")], dict(image_size=32),
+                         label_expert=True, exit_from="detector")
 
 
 def test_relabeller_sends_a_lifted_arm_home_once_it_is_time():

@@ -263,12 +263,13 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
 
     # DAgger on the trained run (resumed with the time input, a detector of another form than the checkpoint's):
     # the detector is fitted on the demos before the first round rolls the policy out, and again after the CAEs'
-    # epochs; the rollouts carry the relabelling expert's phase, so the flag of their steps comes from its decision
-    # to go home, as the demos' from theirs
+    # epochs; the relabelling expert's exit follows the policy's own flag (train.dagger.exit_from=policy), so the
+    # rounds' flag in T[t] (its phase) is the deployed gate's, one step behind
     dg = cli("train", f"data.paths=[{home_demos}]", *SIZES, *env, "model.exit_flag=true", "train.exit_lead_steps=5",
              "model.exit_detector_time=true", f"train.resume={r.run_dir}", "collect.ingredients=[plain]",
              "collect.heats=[190]", "train.stages=[cae,features,mtrnn,dagger]", "train.dagger.rounds=1",
-             "train.dagger.trials=1", "train.dagger.epochs=2", "train.dagger.workers=1", "train.dagger.cae_epochs=1")
+             "train.dagger.trials=1", "train.dagger.epochs=2", "train.dagger.workers=1", "train.dagger.cae_epochs=1",
+             "train.dagger.exit_from=policy")
     assert dg.returncode == 0, dg.stderr[-3000:]
     assert dg.summary["epochs"]["dagger"] == 2 and dg.stderr.count("of another form") == 1
     assert dg.stderr.count("frames positive") == 2  # before the round, after the CAEs' epochs
@@ -276,8 +277,13 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     assert rolled["exit_detector.linear.weight"].shape == (1, 51)
     assert rolled["exit_detector.linear.weight"][0, -1] != 0  # fitted with its time input, not the zero init
     rollout = EggDataset(dg.run_dir / "dagger" / "round_0")
-    phase = rollout.load_episode(0, with_features=False).get("expert_phase")
+    ep = rollout.load_episode(0, with_features=False)
+    phase, policy_flag = ep.get("expert_phase"), ep.get("policy_exit_flag")
     assert len(rollout) == 1 and phase.numel() == rollout.episodes[0]["length"] and (phase != PHASE_ID["hold"]).any()
+    assert rollout.meta["dagger"]["exit_from"] == "policy" and policy_flag.max() == 1.0  # the policy's gate set it
+    assert phase_flag(phase)[0, 0] == 0 and torch.equal(phase_flag(phase)[1:, 0], policy_flag[:-1])
+    bad = cli("train", "train.dagger.exit_from=policy")
+    assert bad.returncode == 2 and "train.dagger.exit_from" in bad.stderr.strip().splitlines()[-1], bad.stderr[-2000:]
 
     bad = cli("train", "train.exit_relabel.rule=mean")
     assert bad.returncode == 2 and "train.exit_relabel.rule" in bad.stderr.strip().splitlines()[-1]

@@ -163,6 +163,17 @@ def test_dagger_exit_time_is_exit_flag_time_with_dagger_cpus_rounds():
     assert a == b
 
 
+def test_dagger_exit_sync_is_dagger_exit_time_with_the_policys_exit():
+    """Issue 18: dagger_exit_time_cpu with the relabeller's exit synced to the policy's flag, nothing else."""
+    from omegaconf import OmegaConf
+
+    a = OmegaConf.to_container(compose_train("+experiment=dagger_exit_time_cpu"))
+    b = OmegaConf.to_container(compose_train("+experiment=dagger_exit_sync_cpu"))
+    assert (a["train"]["dagger"].pop("exit_from"), b["train"]["dagger"].pop("exit_from")) == ("expert", "policy")
+    assert (a.pop("name"), b.pop("name")) == ("dagger_exit_time_cpu", "dagger_exit_sync_cpu")
+    assert a == b
+
+
 @pytest.mark.parametrize("base,rung,relabel_trials,timed", [
     ("exit_relabel_cpu", "bc_rnn_exit_cpu", 2, False),  # clip, exit flag, the detector relabelled on rollouts
     ("exit_flag_time_cpu", "bc_rnn_exit_time_cpu", 0, True),  # clip, exit flag, the timed detector on the demos

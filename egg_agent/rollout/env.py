@@ -17,7 +17,10 @@ Each collector worker owns one and plays its share of a schedule (:func:`~egg_ag
 * relabelling (DAgger, ``label_expert``): in a ``"policy"`` episode a shadow scripted expert, synced to the
   arm's actual state every step (:meth:`envs.expert.ScriptedExpert.sync`), writes the command it would
   send as ``("actor", "action")``; with probability ``beta`` per step (seeded from the episode), and on
-  every step from ``takeover_step`` on, the arm executes that command instead of the policy's;
+  every step from ``takeover_step`` on, the arm executes that command instead of the policy's; with
+  ``exit_from="policy"`` (``train.dagger.exit_from``) the shadow expert's exit is the policy's own exit flag
+  ``("exit", "flag")`` of the step before (:meth:`envs.expert.ScriptedExpert.command_exit`), so its labels
+  and its phase (the rounds' flag in T[t]) go home when the policy's flag does, and not before;
 * robustness: an exception inside the sim or the actor ends that episode with the reason ``error``; with
   ``end_on_nonfinite`` (collection) a non-finite observation ends it with ``nonfinite`` (in evaluation the
   safety guard handles it instead);
@@ -38,6 +41,7 @@ from tensordict import TensorDict, TensorDictBase  # noqa: E402
 from torchrl.data import Bounded, Categorical, Composite, Unbounded  # noqa: E402
 from torchrl.envs import EnvBase  # noqa: E402
 
+from egg_agent.policy.exit_flag import FLAG_KEY  # noqa: E402
 from egg_agent.rollout.actors import make_actor  # noqa: E402
 from egg_agent.rollout.episodes import PAD_ID, REASONS, EpisodeSpec, encode_outcome  # noqa: E402
 from envs.expert import PHASE_ID, ExpertConfig, ScriptedExpert  # noqa: E402
@@ -65,7 +69,8 @@ class ScheduledEggEnv(EnvBase):
     def __init__(self, schedule, env_cfg: dict | None = None, expert_cfg: ExpertConfig | dict | None = None, *,
                  random_duration=(180, 360), command_noise: float = 0.0, command_noise_corr: float = 0.9,
                  end_on_nonfinite: bool = False, label_expert: bool = False, beta: float = 0.0,
-                 takeover_step: int | None = None, scene_measures: bool = False, device="cpu"):
+                 takeover_step: int | None = None, scene_measures: bool = False, exit_from: str = "expert",
+                 device="cpu"):
         super().__init__(device=device, batch_size=torch.Size([]))
         from envs import EnvConfig
 
@@ -81,6 +86,10 @@ class ScheduledEggEnv(EnvBase):
         self.noise_std, self.noise_corr = float(command_noise), float(command_noise_corr)
         self.end_on_nonfinite = bool(end_on_nonfinite)
         self.label_expert, self.beta = bool(label_expert), float(beta)
+        if exit_from not in ("expert", "policy"):
+            raise ValueError(f"exit_from: 'expert' or 'policy', got {exit_from!r}")
+        self.exit_from = exit_from
+        self._policy_flag = False
         self.takeover_step = None if takeover_step is None else int(takeover_step)
         self.scene_measures = bool(scene_measures)
         self._envs: dict = {}
@@ -170,6 +179,8 @@ class ScheduledEggEnv(EnvBase):
             return obs.get(("observation", "joint_angle")).numpy().astype(np.float64), PHASE_ID["hold"]
         if self.shadow:
             self.actor.sync(self.inner.physics)
+            if self.exit_from == "policy":
+                self.actor.command_exit(self._policy_flag)
         q, phase = self.actor.act(self.inner.physics)
         if not np.all(np.isfinite(q)):
             raise FloatingPointError("non-finite joint command")
@@ -208,6 +219,7 @@ class ScheduledEggEnv(EnvBase):
         self.actor = ScriptedExpert(self.expert_cfg) if self.shadow else make_actor(spec, self.expert_cfg,
                                                                                      self.random_duration)
         self.t = 0
+        self._policy_flag = False
         self._beta_rng = np.random.default_rng([int(spec.seed), BETA_STREAM])
         if self.actor is not None:
             self.actor.reset(self.inner.physics, spec.rng_seed)
@@ -224,6 +236,12 @@ class ScheduledEggEnv(EnvBase):
             return self._pad(first=False)
         env, reason = self.inner, None
         action = tensordict.get("action")
+        if self.shadow and self.exit_from == "policy":
+            flag = tensordict.get(FLAG_KEY, None)
+            if flag is None:
+                raise ValueError("exit_from='policy': the policy wrote no exit flag ('exit', 'flag'): "
+                                 "train.dagger.exit_from=policy needs model.exit_flag=true")
+            self._policy_flag = bool(float(flag.reshape(-1)[0]) > 0.5)
         if self.shadow:  # DAgger: the expert's command instead, with probability beta / after takeover
             take = self._beta_rng.uniform() < self.beta or (self.takeover_step is not None and self.t >= self.takeover_step)
             if take:

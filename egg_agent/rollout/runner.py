@@ -29,7 +29,7 @@ def make_rollout_env(schedule, env_cfg: dict | None = None, *, expert_cfg: dict 
                      random_duration=(180, 360), command_noise: float = 0.0, command_noise_corr: float = 0.9,
                      end_on_nonfinite: bool = False, safety: dict | None = None, state_sizes: dict | None = None,
                      label_expert: bool = False, beta: float = 0.0, takeover_step: int | None = None,
-                     threads: int = 1, scene_measures: bool = False):
+                     threads: int = 1, scene_measures: bool = False, exit_from: str = "expert"):
     """One worker's env. ``safety``: ``eval.safety`` fields (missing ones take
     :class:`egg_agent.config.SafetyConfig`'s defaults; None: no guard, the actor's commands go to the arm
     as they are); ``state_sizes``: the policy's recurrent state sizes, ``{name: size | shape}`` with the
@@ -42,7 +42,7 @@ def make_rollout_env(schedule, env_cfg: dict | None = None, *, expert_cfg: dict 
     base = ScheduledEggEnv(schedule, env_cfg, expert_cfg, random_duration=random_duration,
                            command_noise=command_noise, command_noise_corr=command_noise_corr,
                            end_on_nonfinite=end_on_nonfinite, label_expert=label_expert, beta=beta,
-                           takeover_step=takeover_step, scene_measures=scene_measures)
+                           takeover_step=takeover_step, scene_measures=scene_measures, exit_from=exit_from)
     ts = [InitTracker()]
     if safety is not None:
         from egg_agent.config import SafetyConfig

@@ -732,7 +732,8 @@ class Trainer:
                                        seed_set=100 * int(self.cfg.seed) + k, beta=beta, env_cfg=env_cfg,
                                        expert_cfg=to_container(self.cfg.collect.expert),
                                        safety=to_container(self.cfg.eval.safety), state_sizes=sizes,
-                                       workers=int(dg.workers), image_size=int(env_cfg.get("image_size", 128)))
+                                       workers=int(dg.workers), image_size=int(env_cfg.get("image_size", 128)),
+                                       exit_from=str(dg.exit_from))
                 for key, value in (("beta", beta), ("rollout_success", float(summ["success_rate"]))):
                     h = history.setdefault(key, [])
                     h[k:] = [value]

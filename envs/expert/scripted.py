@@ -315,6 +315,7 @@ class ScriptedExpert:
         self.n_flips = 0
         self.backoffs = 0
         self.cooked_since = None
+        self.exit_command: bool | None = None  # :meth:`command_exit`: None = the egg decides the exit
         self.q_cmd = physics.arm_qpos()
         c = physics.pan_centre()
         self.floor_z = float(c[2])
@@ -704,12 +705,17 @@ class ScriptedExpert:
         return physics.max_block_cm() <= limit
 
     def _time_to_finish(self, physics) -> bool:
-        """Go home now: the egg is ready or the time limit is near (``give_up_steps``)."""
+        """Go home now: the egg is ready or the time limit is near (``give_up_steps``); after
+        :meth:`command_exit`, when the exit was commanded."""
+        if self.exit_command is not None:
+            return self.exit_command
         return self.time_limit - self.t <= self.cfg.give_up_steps or self._ready_to_finish(physics)
 
     def _next_plan(self, physics) -> None:
         """Choose the next motion from the egg's state (the expert's decision rule)."""
         cfg = self.cfg
+        if self.exit_command:  # the commanded exit (command_exit) comes before the rim circles too
+            return self._start_return()
         if self.rim_left > 0:
             return self._plan_rim()
         at_tip = cfg.stroke_pattern == "rose" and self.n_motions % 2 == 0  # rose: go home from the centre only
@@ -767,6 +773,17 @@ class ScriptedExpert:
         if (self.cfg.sync_exit and self.plan.phase != "return" and clearance >= self._exit_clearance
                 and self._time_to_finish(physics)):
             self.plan = _Plan("return", [])  # lifted out with the egg ready: the way home from here
+
+    def command_exit(self, flag: bool) -> None:
+        """Take the exit from another controller (the relabeller of a policy with an exit flag,
+        ``train.dagger.exit_from=policy``): from now on the flag, not the egg, decides the way home. Set, the
+        expert goes home at once from where the arm is (lifted straight up, then home in joint space, as
+        :meth:`_start_return`); unset, it keeps cooking and never goes home on its own (no ``give_up_steps``
+        either). Call it after :meth:`sync`, before :meth:`act`."""
+        self.exit_command = bool(flag)
+        if self.exit_command and self.t > self.pause and self.plan.phase not in ("approach", "return", "home", "hold"):
+            self.rim_left = 0
+            self._start_return()
 
     # ------------------------------------------------------------------ control step
     def _home_step(self) -> tuple[np.ndarray, int]:
