@@ -311,12 +311,13 @@ def gate_rule(p, threshold=0.5, confirm=3):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("policy,extra", [("bc_rnn", ["policy.bc_rnn.epochs=2", "policy.bc_rnn.hidden_size=16",
-                                                      "model.exit_detector_time=true"])])
+                                                      "model.exit_detector_time=true"]),
+                                         ("act", ["policy.act.epochs=1", "policy.act.hidden_dim=16",
+                                                  "policy.act.dim_feedforward=32", "model.exit_detector_time=true"])])
 def test_the_other_policies_read_the_exit_flag(cli, home_demos, policy, extra):
     """ACT and BC-RNN read T[t] too: with model.exit_flag their input gains the flag, the detector is fitted
     before their stage, and at deployment the gate sets it, its latch carried with their recurrent state
-    (issue 19: the remedies applied alike; one of the two here, the path is the same: the policy registry), and
-    with the detector's time input its step count too."""
+    (issue 19: the remedies applied alike), and with the detector's time input its step count too."""
     r = cli("train", f"data.paths=[{home_demos}]", *SIZES, f"policy={policy}", *extra, "model.exit_flag=true",
             "train.exit_lead_steps=5")
     assert r.returncode == 0, r.stderr[-3000:]

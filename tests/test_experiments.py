@@ -174,17 +174,18 @@ def test_dagger_exit_sync_is_dagger_exit_time_with_the_policys_exit():
     assert a == b
 
 
-@pytest.mark.parametrize("base,rung,relabel_trials,timed", [
-    ("exit_relabel_cpu", "bc_rnn_exit_cpu", 2, False),  # clip, exit flag, the detector relabelled on rollouts
-    ("exit_flag_time_cpu", "bc_rnn_exit_time_cpu", 0, True),  # clip, exit flag, the timed detector on the demos
+@pytest.mark.parametrize("base,rung,policy,relabel_trials,timed", [
+    ("exit_relabel_cpu", "bc_rnn_exit_cpu", "bc_rnn", 2, False),  # clip, exit flag, the detector relabelled on rollouts
+    ("exit_flag_time_cpu", "bc_rnn_exit_time_cpu", "bc_rnn", 0, True),  # clip, exit flag, the timed detector on the demos
+    ("exit_flag_time_cpu", "act_exit_time_cpu", "act", 0, True),  # the same for ACT
 ])
-def test_bc_rnn_rungs_differ_from_their_mtrnn_rung_only_in_the_policy(base, rung, relabel_trials, timed):
-    """Issue 19: BC-RNN with the MTRNN's closed-loop remedies."""
+def test_other_policies_rungs_differ_from_their_mtrnn_rung_only_in_the_policy(base, rung, policy, relabel_trials, timed):
+    """Issue 19: BC-RNN and ACT with the MTRNN's closed-loop remedies."""
     from omegaconf import OmegaConf
 
     a = OmegaConf.to_container(compose_train(f"+experiment={base}"))
     b = OmegaConf.to_container(compose_train(f"+experiment={rung}"))
-    assert (a["policy"].pop("name"), b["policy"].pop("name")) == ("mtrnn", "bc_rnn")
+    assert (a["policy"].pop("name"), b["policy"].pop("name")) == ("mtrnn", policy)
     assert b["model"]["exit_flag"] is True and b["train"]["exit_relabel"]["trials"] == relabel_trials
     assert b["model"]["exit_detector_time"] is timed
     assert (a.pop("name"), b.pop("name")) == (base, rung)
