@@ -232,7 +232,7 @@ def test_relabeller_follows_the_policys_exit_flag():
     the egg-deciding relabeller goes home."""
     home = (PHASE_ID["return"], PHASE_ID["hold"])
     own = _flag_rollout("expert", None)
-    assert np.isin(own[-10:], home).all()  # its own decision (the give-up point, then the stroke's end): home
+    assert np.isin(own[-10:], home).all()  # its own decision (the egg, or the give-up point): home before the limit
     never = _flag_rollout("policy", None)
     assert len(never) == 120 > len(own) and not np.isin(never, home).any()  # the flag never set: cooks to the end
     on = 60
