@@ -175,16 +175,22 @@ def test_selection_over_dagger_rounds_checks_round_0_on_the_validation_seeds(cli
     assert ev.summary["egg"]["mean_doneness"] == pytest.approx(curve["egg_mean_doneness"][0])
 
 
+def _relabelled_policy_env(steps: int, sync_exit: bool = True, exit_from: str = "expert"):
+    """The rollout env of one "policy" episode (plain egg at 190 degC, ``steps`` long) with the shadow
+    relabelling expert (beta 0: the commands sent are the test's)."""
+    cfg = dict(n_particles=40, cook_speed=2.0, time_limit_steps=steps, image_size=32, heat_transfer_jitter=0.0)
+    expert = dict(stroke_pattern="rose", approach_angle_deg=[-130, -105], rim_direction=1, rim_circles=[1, 1],
+                  sync_exit=sync_exit)
+    return make_rollout_env([EpisodeSpec(0, "plain", 190.0, 0, DAGGER_BASE, "policy")], cfg, expert_cfg=expert,
+                            label_expert=True, beta=0.0, exit_from=exit_from)
+
+
 def _leave_for_home_rollout(sync_exit: bool, leave: int = 70, steps: int = 120):
     """A "policy" episode (egg at 190 degC) that executes the expert's labels until ``leave``, then lifts the arm out of
     the pan to 0.15 rad short of home (the wrist pitch) and stays there, as ``dagger_cpu``'s stalled exits
     did; the time limit's give-up point (``give_up_steps`` before it) comes while it waits. Returns the
     labels' and the arm's largest joint deviations from home per step."""
-    cfg = dict(n_particles=40, cook_speed=2.0, time_limit_steps=steps, image_size=32, heat_transfer_jitter=0.0)
-    expert = dict(stroke_pattern="rose", approach_angle_deg=[-130, -105], rim_direction=1, rim_circles=[1, 1],
-                  sync_exit=sync_exit)
-    env = make_rollout_env([EpisodeSpec(0, "plain", 190.0, 0, DAGGER_BASE, "policy")], cfg, expert_cfg=expert,
-                           label_expert=True, beta=0.0)
+    env = _relabelled_policy_env(steps, sync_exit=sync_exit)
     td = env.reset()
     home = np.asarray(env.base_env.inner.physics.cfg.home_qpos, float)
     target = home + np.eye(7)[5] * -0.15
@@ -208,10 +214,7 @@ def _leave_for_home_rollout(sync_exit: bool, leave: int = 70, steps: int = 120):
 def _flag_rollout(exit_from: str, flag_on: int | None, steps: int = 120):
     """A "policy" episode that executes the relabeller's labels, its policy's exit flag ``("exit", "flag")`` 0
     before step ``flag_on`` and 1 from it (None: never). Returns the relabeller's phase per step."""
-    cfg = dict(n_particles=40, cook_speed=2.0, time_limit_steps=steps, image_size=32, heat_transfer_jitter=0.0)
-    expert = dict(stroke_pattern="rose", approach_angle_deg=[-130, -105], rim_direction=1, rim_circles=[1, 1])
-    env = make_rollout_env([EpisodeSpec(0, "plain", 190.0, 0, DAGGER_BASE, "policy")], cfg, expert_cfg=expert,
-                           label_expert=True, beta=0.0, exit_from=exit_from)
+    env = _relabelled_policy_env(steps, exit_from=exit_from)
     td = env.reset()
     phases = []
     for t in range(steps):

@@ -61,8 +61,8 @@ def dagger_rollouts(checkpoint: str, out_dir: Path, *, ingredients, heats, trial
         writer.append(td, {**spec.meta(), "mode": "dagger", "beta": float(beta), "outcome": outcome, "source": "sim"})
 
     if todo:
-        keys = [*STEP_KEYS, LABEL_KEY] + ([FLAG_KEY] if exit_from == "policy" else [])
-        acc = EpisodeAccumulator(lambda eid: keys, on_episode)
+        step_keys = [*STEP_KEYS, LABEL_KEY] + ([FLAG_KEY] if exit_from == "policy" else [])
+        acc = EpisodeAccumulator(lambda eid: step_keys, on_episode)
         env_kwargs = dict(env_cfg=env_cfg, expert_cfg=dict(expert_cfg), safety=safety, state_sizes=state_sizes,
                           label_expert=True, beta=float(beta), exit_from=exit_from)
         run_schedule(todo, acc, env_kwargs=env_kwargs, workers=workers, frames_per_worker=chunk,

@@ -782,7 +782,6 @@ class ScriptedExpert:
         either). Call it after :meth:`sync`, before :meth:`act`."""
         self.exit_command = bool(flag)
         if self.exit_command and self.t > self.pause and self.plan.phase not in ("approach", "return", "home", "hold"):
-            self.rim_left = 0
             self._start_return()
 
     # ------------------------------------------------------------------ control step
