@@ -174,6 +174,17 @@ def test_dagger_exit_sync_is_dagger_exit_time_with_the_policys_exit():
     assert a == b
 
 
+def test_bc_rnn_exit_hold_is_bc_rnn_exit_time_with_held_home_steps():
+    """Issues 18/19: bc_rnn_exit_time_cpu with every demo extended by 20 held home steps, nothing else."""
+    from omegaconf import OmegaConf
+
+    a = OmegaConf.to_container(compose_train("+experiment=bc_rnn_exit_time_cpu"))
+    b = OmegaConf.to_container(compose_train("+experiment=bc_rnn_exit_hold_cpu"))
+    assert (a["train"].pop("end_hold_steps"), b["train"].pop("end_hold_steps")) == (0, 20)
+    assert (a.pop("name"), b.pop("name")) == ("bc_rnn_exit_time_cpu", "bc_rnn_exit_hold_cpu")
+    assert a == b
+
+
 @pytest.mark.parametrize("base,rung,policy,relabel_trials,timed", [
     ("exit_relabel_cpu", "bc_rnn_exit_cpu", "bc_rnn", 2, False),  # clip, exit flag, the detector relabelled on rollouts
     ("exit_flag_time_cpu", "bc_rnn_exit_time_cpu", "bc_rnn", 0, True),  # clip, exit flag, the timed detector on the demos

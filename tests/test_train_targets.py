@@ -95,6 +95,34 @@ def test_end_hold_extends_every_demo_with_its_last_step(ds, tmp_path, monkeypatc
     assert trainer.io_sequences(ds)[2].sum(1).tolist() == [9, 6]  # next_step_mse reads io_sequences
 
 
+
+def test_end_hold_reaches_the_bc_rnn_stage(ds, tmp_path, monkeypatch):
+    """train.end_hold_steps with policy=bc_rnn (bc_rnn_exit_hold_cpu): BC-RNN's training windows are cut from
+    the held sequences, so its last windows sit at the demo's last step."""
+    from egg_agent.policy.bc_rnn import BCRNNPolicy
+    from egg_agent.policy.config import policy_config_from_dict
+
+    cfg = compose_train("+experiment=smoke", "policy=bc_rnn", "train.end_hold_steps=3", "policy.bc_rnn.epochs=1",
+                        "policy.bc_rnn.hidden_size=8")
+    model_cfg = make_model_config(cfg, ds)
+    norm = ds.fit_normalizer(cfg.data.norm)
+    model = build_model(model_cfg, policy_config_from_dict(cfg.policy))
+    trainer = Trainer(cfg, tmp_path, ds, model, model_cfg, norm, torch.Generator(), None)
+    T0 = trainer.io_sequences(ds)[0]
+    seen = {}
+    original = BCRNNPolicy.training_data
+
+    def spy(self, T, target, mask):
+        seen.update(T=T, mask=mask)
+        return original(self, T, target, mask)
+
+    monkeypatch.setattr(BCRNNPolicy, "training_data", spy)
+    trainer.done.append("features")
+    trainer.stage_mtrnn()
+    assert seen["mask"].sum(1).tolist() == [12, 9]
+    for i, n in enumerate((9, 6)):
+        assert all(torch.equal(seen["T"][i, t], T0[i, n - 1]) for t in range(n, n + 3))
+
 def test_bad_end_hold_steps_is_a_config_error():
     from egg_agent.config import validate
     from egg_agent.errors import ConfigError
