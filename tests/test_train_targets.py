@@ -95,10 +95,9 @@ def test_end_hold_extends_every_demo_with_its_last_step(ds, tmp_path, monkeypatc
     assert trainer.io_sequences(ds)[2].sum(1).tolist() == [9, 6]  # next_step_mse reads io_sequences
 
 
-
 def test_end_hold_reaches_the_bc_rnn_stage(ds, tmp_path, monkeypatch):
-    """train.end_hold_steps with policy=bc_rnn (bc_rnn_exit_hold_cpu): BC-RNN's training windows are cut from
-    the held sequences, so its last windows sit at the demo's last step."""
+    """train.end_hold_steps with policy=bc_rnn (bc_rnn_exit_hold_cpu): the sequences BC-RNN's training windows
+    are cut from are the held ones, each demo's last input repeated over the held steps."""
     from egg_agent.policy.bc_rnn import BCRNNPolicy
     from egg_agent.policy.config import policy_config_from_dict
 
@@ -122,6 +121,7 @@ def test_end_hold_reaches_the_bc_rnn_stage(ds, tmp_path, monkeypatch):
     assert seen["mask"].sum(1).tolist() == [12, 9]
     for i, n in enumerate((9, 6)):
         assert all(torch.equal(seen["T"][i, t], T0[i, n - 1]) for t in range(n, n + 3))
+
 
 def test_bad_end_hold_steps_is_a_config_error():
     from egg_agent.config import validate
