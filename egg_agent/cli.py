@@ -33,7 +33,7 @@ COMMANDS = {
     "demo": ("egg_agent.commands.demo", "the quickstart end to end: collect, train, evaluate policy/expert/random, report"),
 }
 #: the experiment a command runs when none is given
-DEFAULT_EXPERIMENT = {"demo": "quickstart"}
+DEFAULT_EXPERIMENT = {"demo": "quickstart_bc_rnn_exit_deadline"}
 
 
 def conf_dir() -> Path:

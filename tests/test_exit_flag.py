@@ -130,6 +130,41 @@ def test_the_detectors_time_input():
         validate(c)
 
 
+def test_the_exit_deadline():
+    """model.exit_deadline: the gate counts the steps since is_init and sets (and latches) the flag from the
+    detector's deadline on whatever p says; unfitted (infinite) it never does; a non-boolean is refused."""
+    from tensordict import TensorDict
+
+    det = ExitDetector(2, deadline=True)
+    assert det.counts_steps and not det.time and det.linear.in_features == 2 and "deadline" in det.state_dict()
+    with torch.no_grad():
+        det.linear.bias.fill_(-20.0)  # p ~ 0: the detector alone never sets the flag
+    gate = ExitGate(det, ["whole"], threshold=0.5, confirm=3)
+    assert ("exit", "step") in gate.in_keys
+
+    def flags_of(n, inits):
+        state, flags = {}, []
+        for t in range(n):
+            td = TensorDict({("observation", "feature", "whole"): torch.zeros(1, 2),
+                             "is_init": torch.tensor([[t in inits]])}, batch_size=[1])
+            for key, v in state.items():
+                td.set(key, v)
+            gate(td)
+            state = {k: td.get(("next", *k)) for k in (("exit", "count"), ("exit", "step"))}
+            flags.append(float(td.get(("exit", "flag"))))
+        return flags
+
+    assert not any(flags_of(12, (0,)))  # not fitted: no deadline
+    det.deadline.fill_(4.0)
+    # set at step 4 (no confirmation frames), latched, and the clock restarts at is_init (step 8)
+    assert flags_of(14, (0, 8)) == [0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 0, 1, 1]
+    assert not ExitDetector(2).counts_steps and ExitDetector(2).deadline is None
+    with pytest.raises(ConfigError, match="exit_deadline"):
+        c = tiny_model_config()
+        c.exit_flag, c.exit_deadline = True, 1
+        validate(c)
+
+
 def test_layout_feedback_and_model_with_the_flag():
     cfg = tiny_model_config()
     cfg.exit_flag = True
@@ -256,6 +291,29 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     gap = np.abs(timed_detector_p(arr, timed["model"]) - arr["exit_prob"][:, 0]).max()
     frozen = np.abs(timed_detector_p(arr, timed["model"], counting=False) - arr["exit_prob"][:, 0]).max()
     assert gap < 2e-3 < frozen  # a count stuck at 0 would not match (measured here: 3e-4 against 0.88)
+    # model.exit_deadline on the finished run (resumed): the detector of another form is fitted on the demos again
+    # (the same weights: deterministic) with the demos' latest way-home step as its deadline; deployed, the flag is
+    # set from that step on whatever p says (here a threshold p never passes)
+    dl = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "train.exit_lead_steps=5",
+             "model.exit_deadline=true", f"train.resume={r.run_dir}")
+    assert dl.returncode == 0, dl.stderr[-3000:]
+    assert "fitted on the demos" in dl.stderr and dl.summary["epochs"] == s["epochs"]
+    late = torch.load(dl.run_dir / "checkpoints" / "final.pt", weights_only=True)["model"]
+    home_steps = [int(np.argmax(ds.load_episode(i, with_features=False).get("expert_phase").numpy() == PHASE_ID["return"]))
+                  for i in range(len(ds))]
+    deadline = max(home_steps)
+    assert late["exit_detector.deadline"].tolist() == [deadline] == [dl.summary["exit_detector"]["deadline_step"]]
+    assert torch.equal(late["exit_detector.linear.weight"], ck["model"]["exit_detector.linear.weight"])
+    past = [e for e in env if not e.startswith("env.time_limit_steps=")] + [f"env.time_limit_steps={deadline + 20}"]
+    ev = cli("evaluate", f"eval.checkpoint={dl.run_dir}", *past, "eval.ingredients=[plain]", "eval.heats=[190]",
+             "eval.trials=1", "eval.progress=false", "eval.arrays_per_condition=1", "eval.figures=false",
+             "eval.exit_threshold=0.999999")
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    arr = np.load(ev.run_dir / json.loads((ev.run_dir / "episodes.jsonl").read_text().splitlines()[0])["arrays"])
+    flag, p = arr["input"][:, -1], arr["exit_prob"][:, 0]
+    assert len(flag) > deadline and flag[deadline] == 1.0 and p.max() <= 0.999999
+    assert flag.tolist() == [max(a, float(t >= deadline)) for t, a in enumerate(gate_rule(p, 0.999999))]
+
     # a run whose rounds were made with the other form cannot go on with this one
     bad = cli("train", f"data.paths=[{home_demos}]", *SIZES, "model.exit_flag=true", "model.exit_detector_time=true",
               f"train.resume={rl.run_dir}", "train.exit_relabel.trials=1")

@@ -174,15 +174,48 @@ def test_dagger_exit_sync_is_dagger_exit_time_with_the_policys_exit():
     assert a == b
 
 
-def test_bc_rnn_exit_hold_is_bc_rnn_exit_time_with_held_home_steps():
-    """Issues 18/19: bc_rnn_exit_time_cpu with every demo extended by 20 held home steps, nothing else."""
+@pytest.mark.parametrize("base,rung,group,key,values", [
+    # issues 18/19: every demo extended by 20 held home steps
+    ("bc_rnn_exit_time_cpu", "bc_rnn_exit_hold_cpu", "train", "end_hold_steps", (0, 20)),
+    # issue 18: the exit flag set at the latest at the demos' latest way-home step
+    ("bc_rnn_exit_hold_cpu", "bc_rnn_exit_deadline_cpu", "model", "exit_deadline", (False, True)),
+])
+def test_bc_rnn_exit_rungs_differ_from_their_base_in_one_key(base, rung, group, key, values):
+    """Each BC-RNN exit rung is its base with one key changed, nothing else."""
     from omegaconf import OmegaConf
 
-    a = OmegaConf.to_container(compose_train("+experiment=bc_rnn_exit_time_cpu"))
-    b = OmegaConf.to_container(compose_train("+experiment=bc_rnn_exit_hold_cpu"))
-    assert (a["train"].pop("end_hold_steps"), b["train"].pop("end_hold_steps")) == (0, 20)
-    assert (a.pop("name"), b.pop("name")) == ("bc_rnn_exit_time_cpu", "bc_rnn_exit_hold_cpu")
+    a = OmegaConf.to_container(compose_train(f"+experiment={base}"))
+    b = OmegaConf.to_container(compose_train(f"+experiment={rung}"))
+    assert (a[group].pop(key), b[group].pop(key)) == values
+    assert (a.pop("name"), b.pop("name")) == (base, rung)
     assert a == b
+
+
+def test_make_demos_recipe_is_the_best_rows_remedies_at_the_quickstart_size():
+    """Issue 18: quickstart_bc_rnn_exit_hold is quickstart_exit_time with bc_rnn_exit_hold_cpu's other remedies
+    (BC-RNN, clipped sensors, 20 held home steps); quickstart_bc_rnn_exit_deadline adds the exit's deadline and
+    16 demos, and is what `demo` runs by default."""
+    from omegaconf import OmegaConf
+
+    from egg_agent.cli import DEFAULT_EXPERIMENT
+
+    q = OmegaConf.to_container(compose_train("+experiment=quickstart_exit_time"))
+    h = OmegaConf.to_container(compose_train("+experiment=quickstart_bc_rnn_exit_hold"))
+    d = OmegaConf.to_container(compose_train("+experiment=quickstart_bc_rnn_exit_deadline"))
+    cpu = OmegaConf.to_container(compose_train("+experiment=bc_rnn_exit_hold_cpu"))
+    assert (q["policy"]["name"], h["policy"]) == ("mtrnn", cpu["policy"])
+    assert (q["data"].pop("out_of_range"), h["data"].pop("out_of_range")) == ("keep", "clip")
+    assert (q["train"].pop("end_hold_steps"), h["train"].pop("end_hold_steps")) == (0, 20)
+    for c in (q, h):
+        c.pop("policy")
+    assert (q.pop("name"), h.pop("name")) == ("quickstart_exit_time", "quickstart_bc_rnn_exit_hold")
+    assert q == h
+    h = OmegaConf.to_container(compose_train("+experiment=quickstart_bc_rnn_exit_hold"))
+    assert (h["collect"].pop("trials"), d["collect"].pop("trials")) == (2, 4)
+    assert (h["model"].pop("exit_deadline"), d["model"].pop("exit_deadline")) == (False, True)
+    assert (h.pop("name"), d.pop("name")) == ("quickstart_bc_rnn_exit_hold", "quickstart_bc_rnn_exit_deadline")
+    assert h == d
+    assert DEFAULT_EXPERIMENT["demo"] == "quickstart_bc_rnn_exit_deadline"
 
 
 @pytest.mark.parametrize("base,rung,policy,relabel_trials,timed", [

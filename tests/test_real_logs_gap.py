@@ -101,7 +101,8 @@ CLIPPED_RUNGS = ("dagger_cpu", "dagger_select_cpu", "select_cpu", "dart_cpu", "d
                  "exit_weight_cpu", "demos96_cpu",
                  "exit_flag_cpu", "exit_relabel_cpu", "exit_relabel2_cpu", "exit_relabel_noraw_cpu", "bc_rnn_exit_cpu",
                  "exit_flag_time_cpu", "exit_relabel_time_cpu", "dagger_exit_time_cpu", "bc_rnn_exit_time_cpu",
-                 "dagger_exit_sync_cpu", "act_exit_time_cpu", "bc_rnn_exit_hold_cpu")
+                 "dagger_exit_sync_cpu", "act_exit_time_cpu", "bc_rnn_exit_hold_cpu",
+                 "bc_rnn_exit_deadline_cpu", "quickstart_bc_rnn_exit_hold", "quickstart_bc_rnn_exit_deadline")
 
 
 def test_only_real_logs_and_the_clipped_rungs_clip():

@@ -1,5 +1,6 @@
-"""``python -m egg_agent demo [+experiment=NAME] [overrides]`` (``make demo``; default ``+experiment=quickstart``):
-collect -> train (CAE + MTRNN) -> evaluate -> report.
+"""``python -m egg_agent demo [+experiment=NAME] [overrides]`` (``make demo``; default
+``+experiment=quickstart_bc_rnn_exit_deadline``, the best recipe at the quickstart size; ``+experiment=quickstart``
+is the paper's): collect -> train (CAEs + the policy) -> evaluate -> report.
 
 Every step is the real command (``python -m egg_agent COMMAND +experiment=<experiment> ...``) in a
 subprocess, each in its own run dir under the demo's run dir::
@@ -103,7 +104,7 @@ def run_pipeline(overrides: list[str], root: Path, steps=STEPS, log=note) -> dic
 
 
 def run(cfg: DictConfig, run_dir: Path) -> dict:
-    """The demo command: the command-line overrides (``+experiment=quickstart`` unless another is given,
-    see :mod:`egg_agent.cli`) go to every step."""
+    """The demo command: the command-line overrides (``+experiment=quickstart_bc_rnn_exit_deadline`` unless
+    another is given, see :mod:`egg_agent.cli`) go to every step."""
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith(("command=", "hydra."))]
     return run_pipeline(overrides, run_dir)

@@ -105,6 +105,11 @@ class ModelConfig:
     #: issue 18): p[t] = sigmoid(w . f[t] + c t + b). Cooking only advances with time, so t separates a done
     #: egg from a nearly done one that looks alike in the features; its step count is recurrent state.
     exit_detector_time: bool = False
+    #: the flag is also set, at the latest, at the step the latest demo went home (not in the paper, issue 18):
+    #: a deadline fitted on the demos with the detector (the checkpoint holds it), so a detector that never reads
+    #: the egg as done (an egg of a colour the demos never showed) still ends the episode home, not at the time
+    #: limit; the step count is recurrent state (as ``exit_detector_time``'s)
+    exit_deadline: bool = False
     #: "image": the policy runs the CAE encoders on ("observation","image",view); "feature": it reads
     #: precomputed ("observation","feature",view).
     image_input: str = "image"
@@ -326,6 +331,8 @@ def validate(cfg: Any, prefix: str = "model") -> Any:
             _fail(f"{prefix}.exit_confirm_steps", "an integer >= 1", v)
         if _has(cfg, "exit_detector_time") and not isinstance(_get(cfg, "exit_detector_time"), bool):
             _fail(f"{prefix}.exit_detector_time", "a boolean", _get(cfg, "exit_detector_time"))
+        if _has(cfg, "exit_deadline") and not isinstance(_get(cfg, "exit_deadline"), bool):
+            _fail(f"{prefix}.exit_deadline", "a boolean", _get(cfg, "exit_deadline"))
         if _get(cfg, "exit_flag") and not any(m in IMAGE_VIEWS for m in mods):
             _fail(f"{prefix}.exit_flag", "false without an image modality (the exit detector reads the CAE features)", True)
     return cfg

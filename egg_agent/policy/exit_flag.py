@@ -14,6 +14,8 @@ takes the decision out of the per-step joint regression:
   ``is_init`` like the MTRNN's).
 - ``model.exit_detector_time``: the detector also reads t, the steps since the episode's start (its own
   count, recurrent state like the latch's): p[t] = sigmoid(w . f[t] + c t + b).
+- ``model.exit_deadline``: the flag is set at step t >= the deadline whatever p[t] says, the deadline being the
+  latest step at which a demo began its way home (fitted with the detector; the same step count).
 - The detector (:func:`fit_exit_detector`) is fitted on the demos' frames *before* their way home: positive
   the last ``train.exit_lead_steps`` of them, negative the earlier ones. The way home itself is left out:
   its frames show the arm leaving the pan, a cue the detector would learn in place of the egg's look and
@@ -30,7 +32,8 @@ from torch import nn
 FLAG_KEY = ("exit", "flag")
 PROB_KEY = ("exit", "prob")
 COUNT_KEY = ("exit", "count")
-#: the steps since the episode's start, the detector's time input (``model.exit_detector_time``)
+#: the steps since the episode's start, the detector's time input (``model.exit_detector_time``) and its deadline's
+#: clock (``model.exit_deadline``)
 STEP_KEY = ("exit", "step")
 #: the sim's mean doneness (``eval.scene_measures``), read by the privileged oracle gate only
 DONENESS_KEY = ("info", "doneness")
@@ -65,14 +68,25 @@ class PhaseFlag(TensorDictModuleBase):
 class ExitDetector(nn.Module):
     """p[t] = sigmoid(w . f[t] + b), f[t] the CAE features of the views in order, or with ``time``
     sigmoid(w . f[t] + c t + b), t the steps since the episode's start (fitted by :func:`fit_exit_detector` on
-    :func:`detector_inputs`; the checkpoint holds ``weight`` [1, F (+1)] and ``bias`` [1])."""
+    :func:`detector_inputs`; the checkpoint holds ``weight`` [1, F (+1)] and ``bias`` [1]). With ``deadline``
+    it also holds ``deadline`` [1], the step from which :class:`ExitGate` sets the flag whatever p says
+    (infinite until fitted: the trainer sets it to the demos' latest way-home step)."""
 
-    def __init__(self, n_features: int, time: bool = False):
+    def __init__(self, n_features: int, time: bool = False, deadline: bool = False):
         super().__init__()
         self.time = bool(time)
         self.linear = nn.Linear(int(n_features) + int(self.time), 1)
         nn.init.zeros_(self.linear.weight)
         nn.init.zeros_(self.linear.bias)
+        if deadline:
+            self.register_buffer("deadline", torch.full((1,), float("inf")))
+        else:
+            self.deadline = None
+
+    @property
+    def counts_steps(self) -> bool:
+        """Whether the gate carries the step count (the time input or the deadline reads it)."""
+        return self.time or self.deadline is not None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x``: :func:`detector_inputs` [..., F (+1)]."""
@@ -95,7 +109,8 @@ class ExitGate(TensorDictModuleBase):
     ``oracle`` (a diagnostic, ``eval.exit_oracle``): a frame counts where the sim's mean doneness
     ``("info", "doneness")`` is >= it, in place of p > threshold (p is still written). A detector with
     ``time`` reads the step t from the state ``("exit", "step")`` (0 where missing or at ``is_init``) and
-    writes t + 1 to ``("next", "exit", "step")``."""
+    writes t + 1 to ``("next", "exit", "step")``; so does one with a ``deadline``, whose flag is set (and
+    latched) at every step t >= it."""
 
     def __init__(self, detector: ExitDetector, views: list[str], threshold: float, confirm: int,
                  oracle: float | None = None):
@@ -106,7 +121,7 @@ class ExitGate(TensorDictModuleBase):
         self.oracle = None if oracle is None else float(oracle)
         self.in_keys = [("observation", "feature", v) for v in self.views] + [COUNT_KEY, "is_init"]
         self.out_keys = [PROB_KEY, FLAG_KEY, ("next", *COUNT_KEY)]
-        if detector.time:
+        if detector.counts_steps:
             self.in_keys.append(STEP_KEY)
             self.out_keys.append(("next", *STEP_KEY))
         if self.oracle is not None:
@@ -125,7 +140,7 @@ class ExitGate(TensorDictModuleBase):
     def forward(self, td):
         f = torch.cat([td.get(("observation", "feature", v)).to(torch.float32) for v in self.views], -1)
         shape = (*f.shape[:-1], 1)
-        step = self._state(td, STEP_KEY, shape, torch.float32) if self.detector.time else None
+        step = self._state(td, STEP_KEY, shape, torch.float32) if self.detector.counts_steps else None
         p = self.detector(detector_inputs(f, step, self.detector.time))
         count = self._state(td, COUNT_KEY, p.shape, p.dtype)
         latched = count >= self.confirm
@@ -137,6 +152,8 @@ class ExitGate(TensorDictModuleBase):
                 raise KeyError(f"exit oracle: no {DONENESS_KEY} in the policy's input (evaluate with eval.scene_measures=true)")
             done = doneness.to(p.dtype).reshape(p.shape) >= self.oracle
         count = torch.where(latched, count, torch.where(done, count + 1.0, torch.zeros_like(count)))
+        if self.detector.deadline is not None:  # model.exit_deadline: set (and latched) from the deadline on
+            count = torch.where(step >= self.detector.deadline, torch.full_like(count, float(self.confirm)), count)
         td.set(PROB_KEY, p)
         td.set(FLAG_KEY, (count >= self.confirm).to(p.dtype))
         td.set(("next", *COUNT_KEY), count)

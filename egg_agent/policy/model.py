@@ -58,7 +58,8 @@ class EggModel(nn.Module):
             from egg_agent.policy.exit_flag import ExitDetector
 
             self.exit_detector = ExitDetector(sum(b - a for m, a, b in self.layout if m in IMAGE_VIEWS),
-                                              time=bool(getattr(cfg, "exit_detector_time", False)))
+                                              time=bool(getattr(cfg, "exit_detector_time", False)),
+                                              deadline=bool(getattr(cfg, "exit_deadline", False)))
         if self.policy_name == "mtrnn":
             self.mtrnn = MTRNN(MTRNNCell.from_config(self.layout, cfg))
         else:

@@ -52,7 +52,7 @@ def state_sizes_of(model) -> dict:
         sizes = dict(model.net.state_sizes())
     if getattr(model.cfg, "exit_flag", False):  # the exit gate's latch (egg_agent/policy/exit_flag.py)
         sizes["exit_count"] = 1 if model.policy_name == "mtrnn" else [1]
-        if getattr(model.cfg, "exit_detector_time", False):  # the detector's step count
+        if model.exit_detector.counts_steps:  # the step count of the detector's time input or deadline
             sizes["exit_step"] = 1 if model.policy_name == "mtrnn" else [1]
     return sizes
 

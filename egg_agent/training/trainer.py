@@ -610,7 +610,9 @@ class Trainer:
         """``model.exit_flag``: fit the exit detector on the demos' CAE features (the frames before each way
         home; positive its last ``train.exit_lead_steps``: :func:`~egg_agent.policy.exit_flag.detector_labels`)
         and record the fit, and per demo the step the fitted gate would set the flag at against the step the
-        expert went home at, in the history (``exit_detector``). Deterministic, so a resumed run refits the same."""
+        expert went home at, in the history (``exit_detector``); with ``model.exit_deadline`` the deadline, the
+        latest step at which a demo began its way home (``deadline_step``). Deterministic, so a resumed run refits
+        the same."""
         from egg_agent.policy.exit_flag import (
             COUNT_KEY,
             FLAG_KEY,
@@ -626,6 +628,11 @@ class Trainer:
             fit = fit_exit_detector(self.model.exit_detector, *self.demo_exit_frames(data))
         except ValueError as err:
             raise DataError(f"{self.ds.root}: {err} (model.exit_flag: the demos must go home)") from None
+        home = phase_flag(phases)[..., 0].bool() & mask
+        home_at = torch.where(home.any(1), home.float().argmax(1), torch.full((mask.shape[0],), -1))
+        if self.model.exit_detector.deadline is not None:  # model.exit_deadline: the demos' latest way home
+            self.model.exit_detector.deadline.fill_(float(home_at.max()))
+            fit["deadline_step"] = int(home_at.max())
         # per demo: where the deployed gate (threshold, confirmation, latch) sets the flag on the demo's own frames
         gate = ExitGate(self.model.exit_detector, self.image_views(), float(self.model_cfg.exit_threshold),
                         int(self.model_cfg.exit_confirm_steps))
@@ -640,8 +647,6 @@ class Trainer:
                 flags.append(step.get(FLAG_KEY)[:, 0].bool())
         on = torch.stack(flags, 1) & mask
         set_at = torch.where(on.any(1), on.float().argmax(1), torch.full((mask.shape[0],), -1))
-        home = phase_flag(phases)[..., 0].bool() & mask
-        home_at = torch.where(home.any(1), home.float().argmax(1), torch.full((mask.shape[0],), -1))
         both = (set_at >= 0) & (home_at >= 0)
         fit.update({"demos": int(mask.shape[0]), "demos_flag_set": int((set_at >= 0).sum()),
                     "lead_steps": int(self.cfg.train.exit_lead_steps),
@@ -650,7 +655,8 @@ class Trainer:
         self.history["exit_detector"] = {k: [v] for k, v in fit.items() if v is not None}  # {metric: [floats]}
         note(f"exit detector: {fit['positives']} of {fit['frames']} frames positive, training accuracy "
              f"{fit['train_accuracy']:.3f}; on the demos' own frames the flag is set in {fit['demos_flag_set']} of "
-             f"{fit['demos']}, {fit['flag_minus_home_step_mean']} steps from the expert's way home on average")
+             f"{fit['demos']}, {fit['flag_minus_home_step_mean']} steps from the expert's way home on average"
+             + (f"; deadline at step {fit['deadline_step']}" if "deadline_step" in fit else ""))
         return fit
 
     def phase_step_weights(self) -> torch.Tensor | None:
@@ -980,7 +986,8 @@ def write_reconstruction_grid(cae, frames: torch.Tensor, n: int, path: Path) -> 
 
 def refit_changed_detector(trainer: Trainer) -> None:
     """Fit an exit detector of another form than the resumed checkpoint's on the demos."""
-    note("exit detector: of another form than the checkpoint's (model.exit_detector_time): fitted on the demos")
+    note("exit detector: of another form than the checkpoint's (model.exit_detector_time, model.exit_deadline): "
+         "fitted on the demos")
     trainer.fit_exit_detector()
 
 
@@ -999,11 +1006,12 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     detector_changed = False
     if resume:
         state = dict(resume["model"])
-        if model_cfg.exit_flag:  # a detector of another form (model.exit_detector_time) is fitted again below
+        if model_cfg.exit_flag:  # a detector of another form (exit_detector_time, exit_deadline) is fitted again below
             mine = {k: v for k, v in model.state_dict().items() if k.startswith("exit_detector.")}
-            detector_changed = any(k not in state or state[k].shape != v.shape for k, v in mine.items())
+            detector_changed = (any(k not in state or state[k].shape != v.shape for k, v in mine.items())
+                                or any(k.startswith("exit_detector.") and k not in mine for k in state))
             if detector_changed:
-                state.update(mine)
+                state = {k: v for k, v in state.items() if not k.startswith("exit_detector.")} | mine
         try:
             model.load_state_dict(state)
         except RuntimeError as err:
@@ -1014,7 +1022,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     trainer = Trainer(cfg, run_dir, ds, model, model_cfg, norm, gen, resume)
     if detector_changed and (trainer.exit_relabel_rounds_done() or trainer.exit_frames is not None):
         raise ConfigError(f"train.resume: {resume['path']} holds relabelling rounds of an exit detector of another "
-                          "form (model.exit_detector_time): resume the run before its rounds")
+                          "form (model.exit_detector_time, model.exit_deadline): resume the run before its rounds")
     cae_from = None
     if t.cae_from and resume:
         note("note: train.cae_from is ignored when resuming (the checkpoint holds the CAEs)")
