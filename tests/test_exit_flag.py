@@ -97,7 +97,6 @@ def test_detector_fit_and_the_gates_confirmation_and_latch():
 def test_the_detectors_time_input():
     """model.exit_detector_time: the gate counts the steps since is_init (its own state) and the detector reads
     that count beside the features; a fit on frames that only time separates learns it."""
-    from tensordict import TensorDict
 
     # frames that look alike: done from step 30 on (cooking only advances with time)
     gen = torch.Generator().manual_seed(0)
@@ -111,16 +110,7 @@ def test_the_detectors_time_input():
     assert fit["train_accuracy"] > 0.97
     gate = ExitGate(det, ["whole"], threshold=0.5, confirm=2)
     assert ("exit", "step") in gate.in_keys and ("next", "exit", "step") in gate.out_keys
-    state, flags, seen = {}, [], []
-    for t in range(70):
-        td = TensorDict({("observation", "feature", "whole"): torch.zeros(1, 3),
-                         "is_init": torch.tensor([[t in (0, 50)]])}, batch_size=[1])
-        for key, v in state.items():
-            td.set(key, v)
-        gate(td)
-        state = {k: td.get(("next", *k)) for k in (("exit", "count"), ("exit", "step"))}
-        flags.append(float(td.get(("exit", "flag"))))
-        seen.append(float(td.get(("next", "exit", "step"))))
+    flags, seen = run_counting_gate(gate, 3, 70, (0, 50))
     assert seen[:3] == [1.0, 2.0, 3.0] and seen[50] == 1.0  # the count restarts at is_init
     on = flags.index(1.0)
     assert 29 <= on <= 33 and all(flags[on:50]) and not any(flags[50:])
@@ -130,10 +120,27 @@ def test_the_detectors_time_input():
         validate(c)
 
 
+def run_counting_gate(gate, n_features, steps, inits) -> tuple[list[float], list[float]]:
+    """A step-counting gate (time input or deadline) run ``steps`` steps on zero features, ``is_init`` at the
+    steps in ``inits``, its count and step carried between steps: the flag and the next step count of each."""
+    from tensordict import TensorDict
+
+    state, flags, seen = {}, [], []
+    for t in range(steps):
+        td = TensorDict({("observation", "feature", "whole"): torch.zeros(1, n_features),
+                         "is_init": torch.tensor([[t in inits]])}, batch_size=[1])
+        for key, v in state.items():
+            td.set(key, v)
+        gate(td)
+        state = {k: td.get(("next", *k)) for k in (("exit", "count"), ("exit", "step"))}
+        flags.append(float(td.get(("exit", "flag"))))
+        seen.append(float(td.get(("next", "exit", "step"))))
+    return flags, seen
+
+
 def test_the_exit_deadline():
     """model.exit_deadline: the gate counts the steps since is_init and sets (and latches) the flag from the
     detector's deadline on whatever p says; unfitted (infinite) it never does; a non-boolean is refused."""
-    from tensordict import TensorDict
 
     det = ExitDetector(2, deadline=True)
     assert det.counts_steps and not det.time and det.linear.in_features == 2 and "deadline" in det.state_dict()
@@ -142,22 +149,10 @@ def test_the_exit_deadline():
     gate = ExitGate(det, ["whole"], threshold=0.5, confirm=3)
     assert ("exit", "step") in gate.in_keys
 
-    def flags_of(n, inits):
-        state, flags = {}, []
-        for t in range(n):
-            td = TensorDict({("observation", "feature", "whole"): torch.zeros(1, 2),
-                             "is_init": torch.tensor([[t in inits]])}, batch_size=[1])
-            for key, v in state.items():
-                td.set(key, v)
-            gate(td)
-            state = {k: td.get(("next", *k)) for k in (("exit", "count"), ("exit", "step"))}
-            flags.append(float(td.get(("exit", "flag"))))
-        return flags
-
-    assert not any(flags_of(12, (0,)))  # not fitted: no deadline
+    assert not any(run_counting_gate(gate, 2, 12, (0,))[0])  # not fitted: no deadline
     det.deadline.fill_(4.0)
     # set at step 4 (no confirmation frames), latched, and the clock restarts at is_init (step 8)
-    assert flags_of(14, (0, 8)) == [0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 0, 1, 1]
+    assert run_counting_gate(gate, 2, 14, (0, 8))[0] == [0, 0, 0, 0, 1, 1, 1, 1, 0, 0, 0, 0, 1, 1]
     assert not ExitDetector(2).counts_steps and ExitDetector(2).deadline is None
     with pytest.raises(ConfigError, match="exit_deadline"):
         c = tiny_model_config()
@@ -199,10 +194,11 @@ SIZES = ["model.cae.image_size=32", "data.image_size=32", "model.cae.fc_hidden=1
          "model.mtrnn.cs_size=3", "train.cae_epochs=1", "train.mtrnn_epochs=3", "train.progress=false"]
 
 
-def evaluate_one_episode(cli, run_dir, env) -> dict:
-    """``evaluate`` of one plain 190-degree episode of the run, its arrays (``input``, ``exit_prob``, ...)."""
+def evaluate_one_episode(cli, run_dir, env, *extra) -> dict:
+    """``evaluate`` (with the overrides ``extra``) of one plain 190-degree episode of the run, its arrays
+    (``input``, ``exit_prob``, ...)."""
     ev = cli("evaluate", f"eval.checkpoint={run_dir}", *env, "eval.ingredients=[plain]", "eval.heats=[190]",
-             "eval.trials=1", "eval.progress=false", "eval.arrays_per_condition=1", "eval.figures=false")
+             "eval.trials=1", "eval.progress=false", "eval.arrays_per_condition=1", "eval.figures=false", *extra)
     assert ev.returncode == 0, ev.stderr[-3000:]
     rec = json.loads((ev.run_dir / "episodes.jsonl").read_text().splitlines()[0])
     return dict(np.load(ev.run_dir / rec["arrays"]))
@@ -219,9 +215,9 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     s = r.summary
     assert s["io_dim"] == 69 and "exit detector:" in r.stderr
     d = s["exit_detector"]
-    steps_before_home = sum(int(np.argmax(ds.load_episode(i, with_features=False).get("expert_phase").numpy()
-                                          == PHASE_ID["return"])) for i in range(len(ds)))
-    assert d["frames"] == steps_before_home and d["positives"] == 5 * len(ds) and d["demos"] == len(ds)
+    home_steps = [int(np.argmax(ds.load_episode(i, with_features=False).get("expert_phase").numpy() == PHASE_ID["return"]))
+                  for i in range(len(ds))]  # each demo's first step of its way home
+    assert d["frames"] == sum(home_steps) and d["positives"] == 5 * len(ds) and d["demos"] == len(ds)
     assert d["demos_flag_set"] == len(ds) and abs(d["flag_minus_home_step_mean"]) <= 5  # on the demos' own frames
     ck = torch.load(r.run_dir / "checkpoints" / "final.pt", weights_only=True)
     assert ck["model"]["exit_detector.linear.weight"].abs().sum() > 0  # fitted, not the zero init
@@ -299,17 +295,11 @@ def test_train_and_evaluate_with_the_exit_flag(cli, home_demos):
     assert dl.returncode == 0, dl.stderr[-3000:]
     assert "fitted on the demos" in dl.stderr and dl.summary["epochs"] == s["epochs"]
     late = torch.load(dl.run_dir / "checkpoints" / "final.pt", weights_only=True)["model"]
-    home_steps = [int(np.argmax(ds.load_episode(i, with_features=False).get("expert_phase").numpy() == PHASE_ID["return"]))
-                  for i in range(len(ds))]
     deadline = max(home_steps)
     assert late["exit_detector.deadline"].tolist() == [deadline] == [dl.summary["exit_detector"]["deadline_step"]]
     assert torch.equal(late["exit_detector.linear.weight"], ck["model"]["exit_detector.linear.weight"])
     past = [e for e in env if not e.startswith("env.time_limit_steps=")] + [f"env.time_limit_steps={deadline + 20}"]
-    ev = cli("evaluate", f"eval.checkpoint={dl.run_dir}", *past, "eval.ingredients=[plain]", "eval.heats=[190]",
-             "eval.trials=1", "eval.progress=false", "eval.arrays_per_condition=1", "eval.figures=false",
-             "eval.exit_threshold=0.999999")
-    assert ev.returncode == 0, ev.stderr[-3000:]
-    arr = np.load(ev.run_dir / json.loads((ev.run_dir / "episodes.jsonl").read_text().splitlines()[0])["arrays"])
+    arr = evaluate_one_episode(cli, dl.run_dir, past, "eval.exit_threshold=0.999999")
     flag, p = arr["input"][:, -1], arr["exit_prob"][:, 0]
     assert len(flag) > deadline and flag[deadline] == 1.0 and p.max() <= 0.999999
     assert flag.tolist() == [max(a, float(t >= deadline)) for t, a in enumerate(gate_rule(p, 0.999999))]

@@ -631,8 +631,8 @@ class Trainer:
         home = phase_flag(phases)[..., 0].bool() & mask
         home_at = torch.where(home.any(1), home.float().argmax(1), torch.full((mask.shape[0],), -1))
         if self.model.exit_detector.deadline is not None:  # model.exit_deadline: the demos' latest way home
-            self.model.exit_detector.deadline.fill_(float(home_at.max()))
             fit["deadline_step"] = int(home_at.max())
+            self.model.exit_detector.deadline.fill_(float(fit["deadline_step"]))
         # per demo: where the deployed gate (threshold, confirmation, latch) sets the flag on the demo's own frames
         gate = ExitGate(self.model.exit_detector, self.image_views(), float(self.model_cfg.exit_threshold),
                         int(self.model_cfg.exit_confirm_steps))
